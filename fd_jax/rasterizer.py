@@ -1,0 +1,458 @@
+"""Differentiable tile rasterizer for 3D Gaussians (3DGS / gsplat conventions).
+
+Symbols (N Gaussians, H x W image, tiles of S x S pixels, T = ceil(H/S) * ceil(W/S)
+tiles, P = S * S pixels per tile, M intersections (Gaussian, tile) pairs, C the
+per-tile capacity):
+  means [N,3] world, quats [N,4] wxyz (normalised here), scales [N,3] > 0 std devs,
+  opacities [N] in [0,1], colors [N,3] final colour, or SH coefficients [N,(d+1)^2,3]
+  when `sh_degree=d` (colour = max(SH(mean - camera centre) + 0.5, 0)).
+  viewmat [4,4] world-to-camera (OpenCV axes), K [3,3] pixels; pixel (u, v) has its
+  centre at (u + 0.5, v + 0.5).
+
+Pipeline (all static shapes, one compile per shape and capacity):
+  1. `project`: EWA splatting, Sigma2d = J W Sigma W^T J^T + eps2d I with the 1.3x FOV
+     clamp of tx/z, ty/z; conic = Sigma2d^-1; culled when z < near, z > far,
+     det <= 0 or the box that holds every pixel with alpha >= 1/255 is off screen.
+     The box is opacity-aware: alpha = o exp(-q) >= 1/255 needs q <= log(255 o), so
+     its half extent is sqrt(2 log(255 o) Sigma2d_xx) (at most the 3.33-sigma box).
+  2. `bin_gaussians`: one intersection per (Gaussian, touched tile), at most
+     `max_intersections`; sorted by (tile, depth rank), depth ranks from a stable
+     sort of camera z. Each tile takes its first `tile_capacity` entries. Dropped
+     intersections (either capacity) are counted and returned, never silent.
+  3. `_composite`: front-to-back compositing of all tiles in lock step, one Gaussian
+     per loop step, with the 3DGS rules: skip q < 0 or alpha < 1/255,
+     alpha = min(0.99, o exp(-q)), stop before the Gaussian that makes
+     T (1 - alpha) <= 1e-4. The loop ends after the longest tile list or once every
+     pixel has stopped. A custom VJP replays the same loop forward (no division by
+     1 - alpha) with suffix sums obtained from the forward totals, so memory is
+     O(pixels + Gaussians + intersections), never O(pixels x Gaussians).
+
+Outputs (`RasterOutput`): rgb [H,W,3] premultiplied composite over the background
+(black when None); depth [H,W] EXPECTED camera-z depth normalised by alpha
+(sum a_i T_i z_i / alpha, 0 where alpha < 1e-10); alpha [H,W] accumulated opacity;
+overflow (int32, dropped intersections), num_intersections (int32, needed) and
+max_tile_load (int32, longest tile list needed) for capacity planning.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fd_jax import gaussians as gs
+from fd_jax import sh as sh_lib
+
+__all__ = [
+    "RasterOutput",
+    "Projected",
+    "Capacity",
+    "project",
+    "plan_capacity",
+    "rasterize",
+    "render",
+    "ALPHA_MIN",
+    "ALPHA_MAX",
+    "T_MIN",
+]
+
+ALPHA_MIN = 1.0 / 255.0  # Contributions below this are skipped.
+ALPHA_MAX = 0.99  # Per-Gaussian opacity clamp.
+T_MIN = 1e-4  # Stop before the Gaussian that makes transmittance <= T_MIN.
+DEPTH_ALPHA_MIN = 1e-10  # Normalised depth is 0 where alpha is below this.
+FOV_CLAMP = 1.3  # tx/z, ty/z are clamped to 1.3x the half field of view.
+NUM_ATTRS = 10  # Per-intersection attributes: mx, my, conic a b c, opacity, rgb, z.
+DEFAULT_TILE_SIZE = 8
+
+
+class RasterOutput(NamedTuple):
+  rgb: jax.Array  # [H, W, 3]
+  depth: jax.Array  # [H, W] expected depth / alpha
+  alpha: jax.Array  # [H, W]
+  overflow: jax.Array  # int32 []: intersections dropped by a capacity
+  num_intersections: jax.Array  # int32 []: intersections the scene needs
+  max_tile_load: jax.Array  # int32 []: longest per-tile list the scene needs
+
+
+class Projected(NamedTuple):
+  mean2d: jax.Array  # [N, 2] pixels
+  conic: jax.Array  # [N, 3] (a, b, c) of [[a, b], [b, c]] = Sigma2d^-1
+  depth: jax.Array  # [N] camera z
+  extent: jax.Array  # [N, 2] half extents (pixels) of the alpha >= 1/255 box
+  visible: jax.Array  # [N] bool
+
+
+class Capacity(NamedTuple):
+  max_intersections: int
+  tile_capacity: int
+
+
+def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
+            near: float = 0.01, far: float = 1e10, eps2d: float = 0.3) -> Projected:
+  """EWA projection of 3D Gaussians to screen-space conics (see module docstring)."""
+  dtype = means.dtype
+  rot_w, t_w = viewmat[:3, :3], viewmat[:3, 3]
+  p_cam = means @ rot_w.T + t_w
+  x, y, z = p_cam[:, 0], p_cam[:, 1], p_cam[:, 2]
+  in_depth = (z >= near) & (z <= far)
+  # Culled Gaussians get z = 1 so that every expression (and gradient) stays finite.
+  zs = jnp.where(in_depth, z, 1.0)
+  fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+
+  rot = gs.quat_to_rotmat(gs.normalize_quats(quats))
+  m = rot * scales[:, None, :]
+  cov_world = m @ jnp.swapaxes(m, -1, -2)
+  cov_cam = rot_w @ cov_world @ rot_w.T
+
+  tan_fovx = 0.5 * width / fx
+  tan_fovy = 0.5 * height / fy
+  slack = FOV_CLAMP - 1.0
+  lim_x_pos = (width - cx) / fx + slack * tan_fovx
+  lim_x_neg = cx / fx + slack * tan_fovx
+  lim_y_pos = (height - cy) / fy + slack * tan_fovy
+  lim_y_neg = cy / fy + slack * tan_fovy
+  tx = zs * jnp.clip(x / zs, -lim_x_neg, lim_x_pos)
+  ty = zs * jnp.clip(y / zs, -lim_y_neg, lim_y_pos)
+  zeros = jnp.zeros_like(zs)
+  jac = jnp.stack([
+      jnp.stack([fx / zs, zeros, -fx * tx / (zs * zs)], -1),
+      jnp.stack([zeros, fy / zs, -fy * ty / (zs * zs)], -1),
+  ], -2)  # [N, 2, 3]
+  cov2d = jac @ cov_cam @ jnp.swapaxes(jac, -1, -2)
+  a = cov2d[:, 0, 0] + eps2d
+  b = cov2d[:, 0, 1]
+  c = cov2d[:, 1, 1] + eps2d
+  det = a * c - b * b
+  det_ok = det > 0
+  inv_det = 1.0 / jnp.where(det_ok, det, 1.0)
+  conic = jnp.stack([c * inv_det, -b * inv_det, a * inv_det], -1)
+  mean2d = jnp.stack([fx * x / zs + cx, fy * y / zs + cy], -1)
+
+  # Opacity-aware extent of the region where alpha can reach 1/255.
+  o = jax.lax.stop_gradient(opacities)
+  o_ok = o >= ALPHA_MIN
+  q_max = jnp.log(jnp.maximum(o, ALPHA_MIN) / ALPHA_MIN)
+  # A hair of slack covers rounding between Sigma2d and its inverse.
+  ext_scale = jnp.sqrt(2.0 * q_max) * (1.0 + 1e-4) + 1e-3
+  sg = jax.lax.stop_gradient
+  extent = jnp.stack([ext_scale * jnp.sqrt(jnp.maximum(sg(a), 0.0)),
+                      ext_scale * jnp.sqrt(jnp.maximum(sg(c), 0.0))], -1)
+  m2 = sg(mean2d)
+  on_screen = ((m2[:, 0] + extent[:, 0] > 0) & (m2[:, 0] - extent[:, 0] < width)
+               & (m2[:, 1] + extent[:, 1] > 0) & (m2[:, 1] - extent[:, 1] < height))
+  visible = in_depth & det_ok & o_ok & on_screen
+  return Projected(mean2d.astype(dtype), conic.astype(dtype), z, extent, visible)
+
+
+def _tile_grid(width: int, height: int, tile_size: int):
+  return -(-width // tile_size), -(-height // tile_size)
+
+
+def _tile_ranges(proj: Projected, width: int, height: int, tile_size: int):
+  """Inclusive tile index ranges [N] x 4 and tile counts [N] per Gaussian."""
+  ntx, nty = _tile_grid(width, height, tile_size)
+  m2 = jax.lax.stop_gradient(proj.mean2d)
+  # Pixel centres u + 0.5 inside [m - e, m + e]  <=>  u in [m - e - 0.5, m + e - 0.5].
+  big = 4.0 * (width + height + tile_size)
+  lo = jnp.clip(jnp.ceil(m2 - proj.extent - 0.5), -big, big)
+  hi = jnp.clip(jnp.floor(m2 + proj.extent - 0.5), -big, big)
+  lo = jnp.maximum(lo, 0.0).astype(jnp.int32)
+  hi = jnp.minimum(hi, jnp.array([width - 1, height - 1], hi.dtype)).astype(jnp.int32)
+  nonempty = jnp.all(hi >= lo, axis=-1) & proj.visible
+  t0 = lo // tile_size
+  t1 = jnp.minimum(hi // tile_size, jnp.array([ntx - 1, nty - 1], jnp.int32))
+  span = jnp.maximum(t1 - t0 + 1, 0)
+  counts = jnp.where(nonempty, span[:, 0] * span[:, 1], 0).astype(jnp.int32)
+  return t0, span, counts
+
+
+def _count_stats(proj, width, height, tile_size):
+  """(total intersections, max per-tile load), both int32 scalars."""
+  ntx, nty = _tile_grid(width, height, tile_size)
+  t0, span, counts = _tile_ranges(proj, width, height, tile_size)
+  # Per-tile load via a 2D difference array over the tile rectangles.
+  diff = jnp.zeros((nty + 1, ntx + 1), jnp.int32)
+  on = (counts > 0).astype(jnp.int32)
+  x0, y0 = jnp.clip(t0[:, 0], 0, ntx), jnp.clip(t0[:, 1], 0, nty)
+  x1, y1 = jnp.clip(t0[:, 0] + span[:, 0], 0, ntx), jnp.clip(t0[:, 1] + span[:, 1], 0, nty)
+  diff = diff.at[y0, x0].add(on).at[y0, x1].add(-on).at[y1, x0].add(-on).at[y1, x1].add(on)
+  load = jnp.cumsum(jnp.cumsum(diff, 0), 1)[:nty, :ntx]
+  return jnp.sum(counts), jnp.max(load)
+
+
+def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersections: int,
+         tile_capacity: int):
+  """Sorted per-tile Gaussian lists.
+
+  Returns gauss_idx [C, T] int32 (N marks an empty slot), the kept load per tile [T],
+  the overflow count, the intersections needed and the largest load needed.
+  """
+  n = proj.depth.shape[0]
+  ntx, nty = _tile_grid(width, height, tile_size)
+  n_tiles = ntx * nty
+  t0, span, counts = _tile_ranges(proj, width, height, tile_size)
+  total = jnp.sum(counts)
+  ends = jnp.cumsum(counts)
+  starts = ends - counts
+  j = jnp.arange(max_intersections, dtype=jnp.int32)
+  g = jnp.repeat(jnp.arange(n, dtype=jnp.int32), counts, total_repeat_length=max_intersections)
+  used = j < total
+  local = j - starts[g]
+  wx = jnp.maximum(span[g, 0], 1)
+  tile = (t0[g, 1] + local // wx) * ntx + (t0[g, 0] + local % wx)
+  z = jax.lax.stop_gradient(proj.depth)
+  order = jnp.argsort(jnp.where(proj.visible, z, jnp.inf), stable=True).astype(jnp.int32)
+  rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+  if n_tiles * n + 1 < 2**31:
+    key = jnp.where(used, tile * n + rank[g], n_tiles * n)
+    key = jnp.sort(key)
+    tile_sorted, gauss_sorted = key // n, order[key % n]
+  else:  # Too many (tile, rank) pairs for one int32 key: sort on two keys.
+    tile = jnp.where(used, tile, n_tiles)
+    tile_sorted, rank_sorted = jax.lax.sort((tile, rank[g]), num_keys=2)
+    gauss_sorted = order[jnp.minimum(rank_sorted, n - 1)]
+  tile_ids = jnp.arange(n_tiles, dtype=jnp.int32)
+  tile_start = jnp.searchsorted(tile_sorted, tile_ids, side="left").astype(jnp.int32)
+  tile_end = jnp.searchsorted(tile_sorted, tile_ids, side="right").astype(jnp.int32)
+  load = tile_end - tile_start
+  slot = jnp.arange(tile_capacity, dtype=jnp.int32)[:, None]
+  pos = tile_start[None, :] + slot
+  taken = slot < load[None, :]
+  gauss_idx = jnp.where(taken, gauss_sorted[jnp.minimum(pos, max_intersections - 1)], n)
+  dropped_tile = jnp.sum(jnp.maximum(load - tile_capacity, 0))
+  overflow = dropped_tile + jnp.maximum(total - max_intersections, 0)
+  return (gauss_idx, jnp.minimum(load, tile_capacity), overflow.astype(jnp.int32), total,
+          jnp.max(load))
+
+
+def _pixel_grid(ntx: int, nty: int, tile_size: int, dtype):
+  """Pixel centres [T, P, 2] (x, y) of every tile, row-major tiles and pixels."""
+  ty, tx = np.meshgrid(np.arange(nty), np.arange(ntx), indexing="ij")
+  py, px = np.meshgrid(np.arange(tile_size), np.arange(tile_size), indexing="ij")
+  gx = tx.reshape(-1, 1) * tile_size + px.reshape(1, -1) + 0.5
+  gy = ty.reshape(-1, 1) * tile_size + py.reshape(1, -1) + 0.5
+  return jnp.asarray(np.stack([gx, gy], -1), dtype)
+
+
+def _alpha_terms(attr, pix):
+  """Per (tile, pixel) quantities of one loop step; attr [T, 10], pix [T, P, 2]."""
+  dx = pix[..., 0] - attr[:, 0:1]
+  dy = pix[..., 1] - attr[:, 1:2]
+  ca, cb, cc = attr[:, 2:3], attr[:, 3:4], attr[:, 4:5]
+  q = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+  gauss = jnp.exp(-q)
+  raw = attr[:, 5:6] * gauss
+  alpha = jnp.minimum(raw, ALPHA_MAX)
+  contributes = (q >= 0) & (alpha >= ALPHA_MIN)
+  return dx, dy, gauss, raw, alpha, contributes
+
+
+def _forward_loop(attrs, pix, loads):
+  """Front-to-back compositing; returns acc_rgb [T,P,3], acc_z [T,P], t_final [T,P]."""
+  n_tiles, n_pix = pix.shape[:2]
+  dtype = attrs.dtype
+  steps = jnp.max(loads)
+
+  def cond(state):
+    k, _, _, _, done = state
+    return (k < steps) & ~jnp.all(done)
+
+  def body(state):
+    k, trans, acc_rgb, acc_z, done = state
+    attr = attrs[k]
+    _, _, _, _, alpha, contributes = _alpha_terms(attr, pix)
+    contributes &= ~done
+    next_t = trans * (1.0 - alpha)
+    stop = contributes & (next_t <= T_MIN)
+    use = contributes & ~stop
+    w = jnp.where(use, alpha * trans, 0.0)
+    acc_rgb = acc_rgb + w[..., None] * attr[:, None, 6:9]
+    acc_z = acc_z + w * attr[:, 9:10]
+    trans = jnp.where(use, next_t, trans)
+    return k + 1, trans, acc_rgb, acc_z, done | stop
+
+  init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype),
+          jnp.zeros((n_tiles, n_pix, 3), dtype), jnp.zeros((n_tiles, n_pix), dtype),
+          jnp.zeros((n_tiles, n_pix), bool))
+  _, trans, acc_rgb, acc_z, _ = jax.lax.while_loop(cond, body, init)
+  return acc_rgb, acc_z, trans
+
+
+@jax.custom_vjp
+def _composite(attrs, pix, loads):
+  """attrs [C, T, 10] per-slot attributes (opacity 0 in empty slots), pix [T, P, 2]."""
+  return _forward_loop(attrs, pix, loads)
+
+
+def _composite_fwd(attrs, pix, loads):
+  out = _forward_loop(attrs, pix, loads)
+  return out, (attrs, pix, loads, out)
+
+
+def _composite_bwd(res, cotangents):
+  attrs, pix, loads, (acc_rgb, acc_z, t_final) = res
+  g_rgb, g_z, g_t = cotangents
+  n_tiles, n_pix = pix.shape[:2]
+  dtype = attrs.dtype
+  steps = jnp.max(loads)
+  # L = sum_i w_i s_i + g_t T_final with s_i = g_rgb . c_i + g_z z_i. The suffix
+  # sum_{j>i} w_j s_j + g_t T_final equals `total` minus the running prefix.
+  total = jnp.sum(g_rgb * acc_rgb, -1) + g_z * acc_z + g_t * t_final
+
+  def cond(state):
+    k, _, _, done, _ = state
+    return (k < steps) & ~jnp.all(done)
+
+  def body(state):
+    k, trans, prefix, done, grads = state
+    attr = attrs[k]
+    dx, dy, gauss, raw, alpha, contributes = _alpha_terms(attr, pix)
+    contributes &= ~done
+    next_t = trans * (1.0 - alpha)
+    stop = contributes & (next_t <= T_MIN)
+    use = contributes & ~stop
+    w = jnp.where(use, alpha * trans, 0.0)
+    color = attr[:, None, 6:9]
+    s = jnp.sum(g_rgb * color, -1) + g_z * attr[:, 9:10]
+    prefix = prefix + w * s
+    suffix = total - prefix
+    g_alpha = jnp.where(use, trans * s - suffix / (1.0 - alpha), 0.0)
+    g_raw = jnp.where(raw < ALPHA_MAX, g_alpha, 0.0)
+    g_q = -g_raw * raw
+    ca, cb, cc = attr[:, 2:3], attr[:, 3:4], attr[:, 4:5]
+    per_pixel = jnp.stack([
+        -g_q * (ca * dx + cb * dy),  # d mean x
+        -g_q * (cc * dy + cb * dx),  # d mean y
+        0.5 * g_q * dx * dx,  # d conic a
+        g_q * dx * dy,  # d conic b
+        0.5 * g_q * dy * dy,  # d conic c
+        g_raw * gauss,  # d opacity
+        w * g_rgb[..., 0], w * g_rgb[..., 1], w * g_rgb[..., 2],  # d colour
+        w * g_z,  # d depth
+    ], -1)
+    grads = jax.lax.dynamic_update_index_in_dim(grads, jnp.sum(per_pixel, 1), k, 0)
+    trans = jnp.where(use, next_t, trans)
+    return k + 1, trans, prefix, done | stop, grads
+
+  init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
+          jnp.zeros((n_tiles, n_pix), bool), jnp.zeros_like(attrs))
+  grads = jax.lax.while_loop(cond, body, init)[-1]
+  return grads, None, None
+
+
+_composite.defvjp(_composite_fwd, _composite_bwd)
+
+
+def _is_traced(*xs) -> bool:
+  return any(isinstance(x, jax.core.Tracer) for x in xs)
+
+
+def _round_up(x: int, multiple: int) -> int:
+  return max(multiple, -(-int(x) // multiple) * multiple)
+
+
+def plan_capacity(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
+                  tile_size: int = DEFAULT_TILE_SIZE, near: float = 0.01, far: float = 1e10,
+                  eps2d: float = 0.3, margin: float = 1.0) -> Capacity:
+  """Host-side capacities that hold this scene (times `margin`), rounded to buckets.
+
+  Rounding (intersections to multiples of 4096, tile capacity to multiples of 32)
+  lets scenes of similar size share one compiled rasterizer.
+  """
+  proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
+                 near=near, far=far, eps2d=eps2d)
+  total, load = _count_stats(proj, width, height, tile_size)
+  return Capacity(_round_up(int(total) * margin + 1, 4096),
+                  _round_up(int(load) * margin + 1, 32))
+
+
+def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int, height: int,
+              sh_degree: int | None = None, background=None, near: float = 0.01,
+              far: float = 1e10, eps2d: float = 0.3, tile_size: int = DEFAULT_TILE_SIZE,
+              tile_capacity: int | None = None,
+              max_intersections: int | None = None) -> RasterOutput:
+  """Renders activated Gaussians; see the module docstring for shapes and rules.
+
+  `tile_capacity` (max Gaussians per tile) and `max_intersections` are static. When
+  None they are planned from the (concrete) inputs; inside jit pass them explicitly
+  (e.g. from `plan_capacity` with a margin). Anything dropped is counted in
+  `overflow`.
+  """
+  means = jnp.asarray(means)
+  dtype = means.dtype if jnp.issubdtype(means.dtype, jnp.floating) else jnp.float32
+  means = means.astype(dtype)
+  n = means.shape[0]
+  if means.ndim != 2 or means.shape[1] != 3:
+    raise ValueError(f"means must be [N, 3], got {means.shape}")
+  quats, scales, opacities, colors = (jnp.asarray(v, dtype) for v in
+                                      (quats, scales, opacities, colors))
+  viewmat, K = jnp.asarray(viewmat, dtype), jnp.asarray(K, dtype)
+  for name, arr, shape in (("quats", quats, (n, 4)), ("scales", scales, (n, 3)),
+                           ("opacities", opacities, (n,)), ("viewmat", viewmat, (4, 4)),
+                           ("K", K, (3, 3))):
+    if arr.shape != shape:
+      raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+  if width <= 0 or height <= 0:
+    raise ValueError(f"image size must be positive, got {width}x{height}")
+  if sh_degree is None:
+    if colors.shape != (n, 3):
+      raise ValueError(f"colors must be [N, 3] when sh_degree is None, got {colors.shape}")
+  if tile_capacity is None or max_intersections is None:
+    if _is_traced(means, quats, scales, opacities, viewmat, K):
+      raise ValueError("rasterize under jit needs static tile_capacity and max_intersections; "
+                       "get them once with fd_jax.plan_capacity(...)")
+    plan = plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
+                         height=height, tile_size=tile_size, near=near, far=far, eps2d=eps2d)
+    tile_capacity = tile_capacity or plan.tile_capacity
+    max_intersections = max_intersections or plan.max_intersections
+
+  proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
+                 near=near, far=far, eps2d=eps2d)
+  if sh_degree is None:
+    rgb = colors
+  else:
+    cam_center = -viewmat[:3, :3].T @ viewmat[:3, 3]
+    rgb = sh_lib.sh_to_color(sh_degree, colors, means - cam_center)
+  ntx, nty = _tile_grid(width, height, tile_size)
+  gauss_idx, loads, overflow, total, max_load = _bin(proj, width, height, tile_size, max_intersections,
+                                           tile_capacity)
+  # Row N of the attribute table is an empty slot: opacity 0 contributes nothing.
+  table = jnp.concatenate([
+      proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
+      proj.depth[:, None]], -1)
+  table = jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), dtype)], 0)
+  attrs = table[gauss_idx]  # [C, T, 10]
+  pix = _pixel_grid(ntx, nty, tile_size, dtype)
+  acc_rgb, acc_z, t_final = _composite(attrs, pix, loads)
+
+  def to_image(x):  # [T, P, ...] -> [H, W, ...]
+    rest = x.shape[2:]
+    x = x.reshape((nty, ntx, tile_size, tile_size) + rest)
+    x = jnp.moveaxis(x, 2, 1).reshape((nty * tile_size, ntx * tile_size) + rest)
+    return x[:height, :width]
+
+  alpha = 1.0 - to_image(t_final)
+  rgb_img = to_image(acc_rgb)
+  if background is not None:
+    rgb_img = rgb_img + (1.0 - alpha)[..., None] * jnp.asarray(background, dtype)
+  depth_sum = to_image(acc_z)
+  has_alpha = alpha >= DEPTH_ALPHA_MIN
+  depth = jnp.where(has_alpha, depth_sum / jnp.where(has_alpha, alpha, 1.0), 0.0)
+  return RasterOutput(rgb_img, depth, alpha, overflow, total.astype(jnp.int32),
+                      max_load.astype(jnp.int32))
+
+
+def render(scene: gs.GaussianScene, camera, *, background=None, near: float = 0.01,
+           far: float = 1e10, eps2d: float = 0.3, tile_size: int = DEFAULT_TILE_SIZE,
+           tile_capacity: int | None = None,
+           max_intersections: int | None = None) -> RasterOutput:
+  """Renders a `GaussianScene` through a `Camera`; invalid slots contribute nothing."""
+  means, quats, scales, opacities, sh = gs.activated(scene)
+  return rasterize(means, quats, scales, opacities, sh, camera.viewmat, camera.K,
+                   width=camera.width, height=camera.height, sh_degree=scene.sh_degree,
+                   background=background, near=near, far=far, eps2d=eps2d,
+                   tile_size=tile_size, tile_capacity=tile_capacity,
+                   max_intersections=max_intersections)
