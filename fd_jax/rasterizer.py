@@ -66,6 +66,7 @@ DEPTH_ALPHA_MIN = 1e-10  # Normalised depth is 0 where alpha is below this.
 FOV_CLAMP = 1.3  # tx/z, ty/z are clamped to 1.3x the half field of view.
 NUM_ATTRS = 10  # Per-intersection attributes: mx, my, conic a b c, opacity, rgb, z.
 DEFAULT_TILE_SIZE = 8
+UNROLL = 4  # Gaussian slots composited per loop iteration; tile capacities are multiples.
 
 
 class RasterOutput(NamedTuple):
@@ -187,6 +188,7 @@ def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersect
          tile_capacity: int):
   """Sorted per-tile Gaussian lists.
 
+  `tile_capacity` must be a multiple of UNROLL.
   Returns gauss_idx [C, T] int32 (N marks an empty slot), the kept load per tile [T],
   the overflow count, the intersections needed and the largest load needed.
   """
@@ -250,8 +252,27 @@ def _alpha_terms(attr, pix):
   return dx, dy, gauss, raw, alpha, contributes
 
 
+def _forward_step(attr, pix, state):
+  """Composites one Gaussian slot (attr [T, 10]) into the running state."""
+  trans, acc_rgb, acc_z, done = state
+  _, _, _, _, alpha, contributes = _alpha_terms(attr, pix)
+  contributes &= ~done
+  next_t = trans * (1.0 - alpha)
+  stop = contributes & (next_t <= T_MIN)
+  use = contributes & ~stop
+  w = jnp.where(use, alpha * trans, 0.0)
+  acc_rgb = acc_rgb + w[..., None] * attr[:, None, 6:9]
+  acc_z = acc_z + w * attr[:, 9:10]
+  trans = jnp.where(use, next_t, trans)
+  return trans, acc_rgb, acc_z, done | stop
+
+
 def _forward_loop(attrs, pix, loads):
-  """Front-to-back compositing; returns acc_rgb [T,P,3], acc_z [T,P], t_final [T,P]."""
+  """Front-to-back compositing; returns acc_rgb [T,P,3], acc_z [T,P], t_final [T,P].
+
+  Each loop iteration handles UNROLL consecutive slots so XLA fuses them into one
+  pass over the per-pixel state (the capacity is a multiple of UNROLL).
+  """
   n_tiles, n_pix = pix.shape[:2]
   dtype = attrs.dtype
   steps = jnp.max(loads)
@@ -261,18 +282,11 @@ def _forward_loop(attrs, pix, loads):
     return (k < steps) & ~jnp.all(done)
 
   def body(state):
-    k, trans, acc_rgb, acc_z, done = state
-    attr = attrs[k]
-    _, _, _, _, alpha, contributes = _alpha_terms(attr, pix)
-    contributes &= ~done
-    next_t = trans * (1.0 - alpha)
-    stop = contributes & (next_t <= T_MIN)
-    use = contributes & ~stop
-    w = jnp.where(use, alpha * trans, 0.0)
-    acc_rgb = acc_rgb + w[..., None] * attr[:, None, 6:9]
-    acc_z = acc_z + w * attr[:, 9:10]
-    trans = jnp.where(use, next_t, trans)
-    return k + 1, trans, acc_rgb, acc_z, done | stop
+    k, *carry = state
+    block = jax.lax.dynamic_slice_in_dim(attrs, k, UNROLL, 0)
+    for u in range(UNROLL):
+      carry = _forward_step(block[u], pix, carry)
+    return (k + UNROLL, *carry)
 
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype),
           jnp.zeros((n_tiles, n_pix, 3), dtype), jnp.zeros((n_tiles, n_pix), dtype),
@@ -306,9 +320,7 @@ def _composite_bwd(res, cotangents):
     k, _, _, done, _ = state
     return (k < steps) & ~jnp.all(done)
 
-  def body(state):
-    k, trans, prefix, done, grads = state
-    attr = attrs[k]
+  def step(attr, trans, prefix, done):
     dx, dy, gauss, raw, alpha, contributes = _alpha_terms(attr, pix)
     contributes &= ~done
     next_t = trans * (1.0 - alpha)
@@ -323,7 +335,7 @@ def _composite_bwd(res, cotangents):
     g_raw = jnp.where(raw < ALPHA_MAX, g_alpha, 0.0)
     g_q = -g_raw * raw
     ca, cb, cc = attr[:, 2:3], attr[:, 3:4], attr[:, 4:5]
-    per_pixel = jnp.stack([
+    per_pixel = (
         -g_q * (ca * dx + cb * dy),  # d mean x
         -g_q * (cc * dy + cb * dx),  # d mean y
         0.5 * g_q * dx * dx,  # d conic a
@@ -332,10 +344,20 @@ def _composite_bwd(res, cotangents):
         g_raw * gauss,  # d opacity
         w * g_rgb[..., 0], w * g_rgb[..., 1], w * g_rgb[..., 2],  # d colour
         w * g_z,  # d depth
-    ], -1)
-    grads = jax.lax.dynamic_update_index_in_dim(grads, jnp.sum(per_pixel, 1), k, 0)
+    )
+    grad_slot = jnp.stack([jnp.sum(v, axis=1) for v in per_pixel], -1)  # [T, 10]
     trans = jnp.where(use, next_t, trans)
-    return k + 1, trans, prefix, done | stop, grads
+    return trans, prefix, done | stop, grad_slot
+
+  def body(state):
+    k, trans, prefix, done, grads = state
+    block = jax.lax.dynamic_slice_in_dim(attrs, k, UNROLL, 0)
+    out = []
+    for u in range(UNROLL):
+      trans, prefix, done, g = step(block[u], trans, prefix, done)
+      out.append(g)
+    grads = jax.lax.dynamic_update_slice_in_dim(grads, jnp.stack(out), k, 0)
+    return k + UNROLL, trans, prefix, done, grads
 
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
           jnp.zeros((n_tiles, n_pix), bool), jnp.zeros_like(attrs))
@@ -408,6 +430,8 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
                          height=height, tile_size=tile_size, near=near, far=far, eps2d=eps2d)
     tile_capacity = tile_capacity or plan.tile_capacity
     max_intersections = max_intersections or plan.max_intersections
+  # Whole unrolled blocks only: round the static capacity up.
+  tile_capacity = _round_up(tile_capacity, UNROLL)
 
   proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
                  near=near, far=far, eps2d=eps2d)

@@ -1,0 +1,114 @@
+"""Default configuration of the FlashDreamer scene-completion job.
+
+Launch (the embedded synthetic room, no downloads):
+  python experiments/complete_scene.py --workdir runs/demo
+Variants: `--config configs/default.py:smoke` (seconds), `:paper` (published settings).
+Override any field: `--config.schedule.angles='(10,-10,20,-20)' --config.seed=3`.
+"""
+
+import ml_collections
+
+
+def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
+  """Returns the config; `variant` is one of None, 'smoke', 'paper'."""
+  c = ml_collections.ConfigDict()
+  c.seed = 0
+
+  # Input view I0. An empty `image` means the embedded synthetic room (`synthetic_seed`).
+  c.input = ml_collections.ConfigDict()
+  c.input.image = ""  # PNG/JPEG path (8/16 bit, gray and RGBA converted).
+  c.input.depth = ""  # Optional .npy (metres) or 16-bit PNG (millimetres) of I0's depth.
+  c.input.depth_png_scale = 0.001  # Metres per unit of a 16-bit depth PNG.
+  c.input.fx = 0.0  # Intrinsics in pixels of the ORIGINAL image; 0 = unset.
+  c.input.fy = 0.0
+  c.input.cx = -1.0  # -1 = image centre.
+  c.input.cy = -1.0
+  c.input.hfov_deg = 0.0  # Alternative to fx/fy: horizontal field of view; 0 = unset.
+  c.input.dataset = ""  # Folder in the Replica-20 layout (see README); needs `scene`.
+  c.input.scene = ""  # Scene id within `dataset`, e.g. "3".
+  c.input.synthetic_seed = 0  # Room of fd_jax.synthetic when `image` and `dataset` are empty.
+  c.input.synthetic_hfov_deg = 70.0
+  # Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
+  # resize to the working size, optionally zero-pad `pad` px for a network input.
+  c.input.crop_multiple = 64
+  c.input.width = 256  # Working resolution.
+  c.input.height = 144
+  c.input.pad = 0  # Padding for learned predictors; renders and losses use the unpadded part.
+
+  c.predictor = ml_collections.ConfigDict()
+  c.predictor.backend = "geometric"
+  c.predictor.scale_factor = 0.8  # Gaussian std dev = factor * depth / focal (pixel footprint).
+  c.predictor.thickness = 0.1  # Std dev along the ray, relative to the footprint.
+  c.predictor.opacity = 0.95
+  c.predictor.sh_degree = 0
+  c.predictor.second_layer = False  # A second Gaussian behind each pixel (fills disocclusions).
+  c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
+  c.predictor.second_layer_opacity = 0.5
+
+  c.schedule = ml_collections.ConfigDict()
+  # Yaw angles in degrees, visited in this order (positive turns toward +x). The paper's
+  # protocol is -30..30 in 10 degree steps; visiting outward and alternating keeps each
+  # inpainted strip thin.
+  c.schedule.angles = (10.0, -10.0, 20.0, -20.0, 30.0, -30.0)
+  c.schedule.backward = 0.0  # Metres to move back (published 'backward' pose); 0 = none.
+
+  c.mask = ml_collections.ConfigDict()
+  c.mask.alpha_threshold = 0.5  # Observed where the rendered alpha exceeds this.
+  c.mask.dilate_px = 2  # Grow the hole by this many pixels to avoid seams.
+
+  c.caption = ml_collections.ConfigDict()
+  c.caption.backend = "static"
+  c.caption.prompt = "an indoor room"
+  c.caption.mapping_file = ""  # JSON {image file name: caption} for the `mapping` backend.
+
+  c.inpaint = ml_collections.ConfigDict()
+  c.inpaint.backend = "opencv_telea"
+  c.inpaint.radius = 5  # cv2.inpaint neighbourhood radius (pixels).
+
+  c.depth = ml_collections.ConfigDict()
+  c.depth.backend = "rendered"  # Depth of new views: rendered, constant, file.
+  c.depth.input_backend = "auto"  # Depth of I0: auto (given file or synthetic truth), constant.
+  c.depth.constant = 3.0  # Metres, for the `constant` backend.
+  c.depth.align = True  # Fit scale (and shift) of new depth to the scene on observed pixels.
+  c.depth.align_shift = False
+  c.depth.align_iters = 10  # IRLS iterations of the robust fit.
+
+  c.optimise = ml_collections.ConfigDict()
+  c.optimise.enabled = True
+  c.optimise.iters = 30  # Adam iterations after each merge.
+  c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
+  c.optimise.lr_means = 1e-4
+  c.optimise.lr_quats = 1e-3
+  c.optimise.lr_log_scales = 1e-3
+  c.optimise.lr_opacity = 1e-2
+  c.optimise.lr_sh = 2e-3
+  c.optimise.input_frame_weight = 1.0  # Weight of I0 relative to completed frames.
+  c.optimise.log_every = 10
+
+  c.render = ml_collections.ConfigDict()
+  c.render.tile_size = 8
+  c.render.capacity_margin = 1.3  # Head room when planning rasterizer capacities.
+  c.render.background = (0.0, 0.0, 0.0)
+
+  c.output = ml_collections.ConfigDict()
+  c.output.turntable = True
+  c.output.turntable_frames = 24
+
+  if variant == "smoke":
+    c.input.width, c.input.height = 128, 72
+    c.schedule.angles = (10.0, -10.0)
+    c.optimise.iters = 5
+    c.output.turntable_frames = 6
+  elif variant == "paper":
+    c.input.width, c.input.height = 576, 320
+    c.input.pad = 32
+    c.predictor.sh_degree = 1
+    c.optimise.iters = 100
+    c.optimise.frames_per_iter = 0
+    c.optimise.lr_means = c.optimise.lr_quats = c.optimise.lr_log_scales = 1e-3
+    c.optimise.lr_opacity = c.optimise.lr_sh = 1e-3
+    c.depth.align = False
+    c.mask.dilate_px = 0
+  elif variant is not None:
+    raise ValueError(f"unknown config variant {variant!r}; use smoke or paper")
+  return c

@@ -1,0 +1,212 @@
+"""Host-side stages behind `typing.Protocol` interfaces, chosen by name from the config.
+
+All backends take and return numpy arrays:
+  image [H, W, 3] float32 in [0, 1]; mask [H, W] bool, True = pixel to INPAINT;
+  depth [H, W] float32 camera z in metres.
+Seeds are plain ints derived from the run's PRNG key, so runs are reproducible.
+
+Registries map a config string to a factory `factory(config) -> backend`; an
+unknown name raises `ValueError` listing the known ones. Real-model backends
+(diffusion, VLMs, learned depth) register here from optional extras.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from typing import Callable, Protocol
+
+import cv2
+import numpy as np
+
+from fd_jax.errors import UserError
+
+__all__ = [
+    "Captioner",
+    "Inpainter",
+    "DepthEstimator",
+    "StaticCaptioner",
+    "MappingCaptioner",
+    "OpenCVInpainter",
+    "FileDepth",
+    "ConstantDepth",
+    "RenderedDepth",
+    "CAPTIONERS",
+    "INPAINTERS",
+    "DEPTH_ESTIMATORS",
+    "make_backend",
+    "complete_depth",
+]
+
+
+class Captioner(Protocol):
+
+  def __call__(self, image: np.ndarray, *, image_name: str = "") -> str:
+    ...
+
+
+class Inpainter(Protocol):
+
+  def __call__(self, image: np.ndarray, mask: np.ndarray, *, prompt: str, seed: int) -> np.ndarray:
+    ...
+
+
+class DepthEstimator(Protocol):
+  """`rendered_depth` / `observed` are the current scene's render at this pose (or None)."""
+
+  def __call__(self, image: np.ndarray, *, rendered_depth: np.ndarray | None = None,
+               observed: np.ndarray | None = None) -> np.ndarray:
+    ...
+
+
+# --- captioners -----------------------------------------------------------------------
+
+
+class StaticCaptioner:
+  """The prompt from the config, whatever the image."""
+
+  def __init__(self, prompt: str):
+    self.prompt = prompt
+
+  def __call__(self, image, *, image_name=""):
+    del image, image_name
+    return self.prompt
+
+
+class MappingCaptioner:
+  """Captions from a JSON file {image file name: caption} (the Replica-20 layout)."""
+
+  def __init__(self, mapping_file: str):
+    if not mapping_file:
+      raise UserError("caption.backend=mapping needs --config.caption.mapping_file=FILE.json")
+    try:
+      with open(mapping_file, encoding="utf-8") as f:
+        self.mapping = json.load(f)
+    except FileNotFoundError:
+      raise UserError(f"caption mapping file not found: {mapping_file}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise UserError(f"caption mapping file {mapping_file} is not valid JSON: {e}") from None
+    if not isinstance(self.mapping, dict):
+      raise UserError(f"caption mapping file {mapping_file} must hold a JSON object")
+
+  def __call__(self, image, *, image_name=""):
+    del image
+    key = os.path.basename(image_name)
+    if key not in self.mapping:
+      raise UserError(f"no caption for {key!r} in the mapping file "
+                      f"({len(self.mapping)} entries)")
+    return str(self.mapping[key])
+
+
+# --- inpainters -----------------------------------------------------------------------
+
+
+class OpenCVInpainter:
+  """cv2.inpaint (Telea's fast marching or Navier-Stokes); prompt and seed unused.
+
+  Observed pixels are returned unchanged.
+  """
+
+  def __init__(self, method: str, radius: int):
+    self.flag = {"telea": cv2.INPAINT_TELEA, "ns": cv2.INPAINT_NS}[method]
+    self.radius = int(radius)
+
+  def __call__(self, image, mask, *, prompt="", seed=0):
+    del prompt, seed
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+      return np.asarray(image, np.float32).copy()
+    img8 = np.clip(np.round(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
+    if mask.all():  # Nothing to propagate from: a neutral grey.
+      return np.full(image.shape, 0.5, np.float32)
+    out = cv2.inpaint(img8, mask.astype(np.uint8) * 255, self.radius, self.flag)
+    out = out.astype(np.float32) / 255.0
+    return np.where(mask[..., None], out, image).astype(np.float32)
+
+
+# --- depth ----------------------------------------------------------------------------
+
+
+def complete_depth(depth: np.ndarray, known: np.ndarray) -> np.ndarray:
+  """Fills unknown pixels by propagation from the known border (inverse-depth inpaint).
+
+  Inverse depth is interpolated (planes stay closer to planar under perspective) with
+  OpenCV's Telea inpainting on float32 (no 8-bit quantisation).
+  """
+  known = known & np.isfinite(depth) & (depth > 0)
+  if known.all():
+    return depth.astype(np.float32)
+  if not known.any():
+    raise ValueError("cannot complete a depth map with no known pixel")
+  inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0)
+  lo, hi = inv[known].min(), inv[known].max()
+  span = max(hi - lo, 1e-6)
+  enc = np.where(known, (inv - lo) / span, 0.0).astype(np.float32)
+  filled = cv2.inpaint(enc, (~known).astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+  inv_filled = np.where(known, inv, lo + np.clip(filled, 0.0, 1.0) * span)
+  return (1.0 / np.maximum(inv_filled, 1e-6)).astype(np.float32)
+
+
+class RenderedDepth:
+  """New-view depth = the scene's rendered depth, completed into the holes."""
+
+  def __call__(self, image, *, rendered_depth=None, observed=None):
+    if rendered_depth is None or observed is None:
+      raise UserError("depth.backend=rendered needs a scene render; use it for new views")
+    del image
+    return complete_depth(np.asarray(rendered_depth, np.float32), np.asarray(observed, bool))
+
+
+class ConstantDepth:
+  """A fronto-parallel plane at a fixed distance (geometry right only for pure rotations)."""
+
+  def __init__(self, value: float):
+    if not value > 0:
+      raise UserError(f"depth.constant must be > 0 metres, got {value}")
+    self.value = float(value)
+    logging.warning("depth backend 'constant': every pixel at %.2f m; the geometry is only "
+                    "right for pure camera rotations", self.value)
+
+  def __call__(self, image, *, rendered_depth=None, observed=None):
+    del rendered_depth, observed
+    return np.full(np.asarray(image).shape[:2], self.value, np.float32)
+
+
+class FileDepth:
+  """Depth read from a file (.npy metres, or 16-bit PNG scaled by `png_scale`)."""
+
+  def __init__(self, path: str, png_scale: float):
+    from fd_jax import io as io_lib  # pylint: disable=import-outside-toplevel
+    if not path:
+      raise UserError("depth.backend=file needs --config.input.depth=FILE")
+    self.depth = io_lib.load_depth(path, png_scale=png_scale)
+
+  def __call__(self, image, *, rendered_depth=None, observed=None):
+    del rendered_depth, observed
+    if self.depth.shape != np.asarray(image).shape[:2]:
+      raise UserError(f"depth file of shape {self.depth.shape} does not match the image "
+                      f"{np.asarray(image).shape[:2]}")
+    return self.depth
+
+
+CAPTIONERS: dict[str, Callable] = {
+    "static": lambda c: StaticCaptioner(c.caption.prompt),
+    "mapping": lambda c: MappingCaptioner(c.caption.mapping_file),
+}
+INPAINTERS: dict[str, Callable] = {
+    "opencv_telea": lambda c: OpenCVInpainter("telea", c.inpaint.radius),
+    "opencv_ns": lambda c: OpenCVInpainter("ns", c.inpaint.radius),
+}
+DEPTH_ESTIMATORS: dict[str, Callable] = {
+    "rendered": lambda c: RenderedDepth(),
+    "constant": lambda c: ConstantDepth(c.depth.constant),
+    "file": lambda c: FileDepth(c.input.depth, c.input.depth_png_scale),
+}
+
+
+def make_backend(registry: dict[str, Callable], kind: str, name: str, config):
+  """Instantiates `name` from `registry`; unknown names are a UserError listing choices."""
+  if name not in registry:
+    raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
+  return registry[name](config)

@@ -1,0 +1,122 @@
+"""The input view I0: image, depth, intrinsics and optional ground truth, preprocessed.
+
+  Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
+  resize to the working size (width x height), intrinsics following every step.
+  Output `InputView`: image float32 [h, w, 3] in [0, 1], depth float32 [h, w] metres
+  or None, camera at the world origin (identity viewmat), ground truth
+  {angle_deg: image [h, w, 3]} when known (the synthetic room), and a name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from fd_jax import camera as camera_lib
+from fd_jax import io as io_lib
+from fd_jax import synthetic
+from fd_jax.errors import UserError
+
+__all__ = ["InputView", "load_input", "preprocess", "validate_depth"]
+
+
+@dataclasses.dataclass
+class InputView:
+  image: np.ndarray
+  depth: np.ndarray | None
+  camera: camera_lib.Camera
+  name: str
+  ground_truth: dict = dataclasses.field(default_factory=dict)
+  ground_truth_depth: dict = dataclasses.field(default_factory=dict)
+
+
+def validate_depth(depth: np.ndarray, shape, what: str) -> np.ndarray:
+  if depth.shape != tuple(shape):
+    raise UserError(f"{what} has shape {depth.shape} but the image is {tuple(shape)}; "
+                    "they must match")
+  bad = ~np.isfinite(depth) | (depth <= 0)
+  if bad.any():
+    raise UserError(f"{what} has {int(bad.sum())} NaN, infinite, zero or negative values; "
+                    "depth must be positive metres everywhere")
+  return depth.astype(np.float32)
+
+
+def preprocess(image, depth, cam: camera_lib.Camera, *, crop_multiple: int, width: int,
+               height: int):
+  """Centre crop to multiples, resize to width x height; returns (image, depth, camera)."""
+  h, w = image.shape[:2]
+  m = max(int(crop_multiple), 1)
+  ch, cw = (h // m) * m or h, (w // m) * m or w
+  top, left = (h - ch) // 2, (w - cw) // 2
+  image = image[top:top + ch, left:left + cw]
+  cam = camera_lib.crop(cam, left, top, cw, ch)
+  if depth is not None:
+    depth = depth[top:top + ch, left:left + cw]
+  if (cw, ch) != (width, height):
+    interp = cv2.INTER_AREA if width < cw else cv2.INTER_LINEAR
+    image = cv2.resize(image, (width, height), interpolation=interp)
+    if depth is not None:
+      depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+    cam = camera_lib.resize(cam, width, height)
+  return np.clip(image, 0.0, 1.0).astype(np.float32), depth, cam
+
+
+def _intrinsics(cfg, width: int, height: int):
+  fx, fy = float(cfg.fx), float(cfg.fy)
+  if cfg.hfov_deg:
+    if fx:
+      raise UserError("give either input.fx/fy or input.hfov_deg, not both")
+    fx = camera_lib.fx_from_hfov(float(cfg.hfov_deg), width)
+  if not fx:
+    fx = camera_lib.fx_from_hfov(60.0, width)
+    print(f"note: no intrinsics given; assuming a 60 degree horizontal FOV (fx = {fx:.1f})")
+  fy = fy or fx
+  cx = float(cfg.cx) if cfg.cx >= 0 else width / 2.0
+  cy = float(cfg.cy) if cfg.cy >= 0 else height / 2.0
+  if fx <= 0 or fy <= 0 or not (0 <= cx <= width and 0 <= cy <= height):
+    raise UserError(f"intrinsics fx={fx} fy={fy} cx={cx} cy={cy} do not fit the "
+                    f"{width}x{height} image (need fx, fy > 0 and the principal point inside)")
+  if math.degrees(2 * math.atan(width / (2 * fx))) > 170:
+    raise UserError(f"fx={fx} gives a field of view over 170 degrees for width {width}")
+  return fx, fy, cx, cy
+
+
+def _synthetic_input(cfg, angles):
+  room = synthetic.make_room(int(cfg.synthetic_seed))
+  cam = synthetic.default_camera(width=cfg.width, height=cfg.height,
+                                 hfov_deg=cfg.synthetic_hfov_deg)
+  image, depth = synthetic.render_view(room, cam)
+  truth, truth_depth = {}, {}
+  for a in sorted(set(angles) | {0.0}):
+    rgb, d = synthetic.render_view(room, camera_lib.rotate_yaw(cam, a))
+    truth[float(a)], truth_depth[float(a)] = rgb, d
+  # The pipeline works in the input camera's frame: make it the world origin.
+  world_cam = camera_lib.make_camera(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
+                                     width=cam.width, height=cam.height)
+  return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth,
+                   truth_depth)
+
+
+def load_input(cfg, angles) -> InputView:
+  """Builds I0 from `config.input` (file or the embedded synthetic room)."""
+  if cfg.dataset:
+    raise UserError("input.dataset (Replica-20 layout) is not supported yet; pass "
+                    "--config.input.image=FILE instead")
+  if not cfg.image:
+    if cfg.depth:
+      raise UserError("input.depth was given without input.image")
+    return _synthetic_input(cfg, angles)
+  image = io_lib.load_image(cfg.image)
+  h, w = image.shape[:2]
+  depth = None
+  if cfg.depth:
+    depth = validate_depth(io_lib.load_depth(cfg.depth, png_scale=cfg.depth_png_scale),
+                           (h, w), f"depth {cfg.depth}")
+  fx, fy, cx, cy = _intrinsics(cfg, w, h)
+  cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
+  image, depth, cam = preprocess(image, depth, cam, crop_multiple=cfg.crop_multiple,
+                                 width=cfg.width, height=cfg.height)
+  return InputView(image, depth, cam, cfg.image)

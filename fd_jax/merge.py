@@ -1,0 +1,55 @@
+"""Filtering and merging newly predicted Gaussians into the scene.
+
+  `new` is a camera-space GaussianScene from a predictor for a camera at pose g
+  (N_new = H * W * layers, pixel-major as in `fd_jax.predictor`); `hole` [H, W] bool
+  marks the pixels the scene did not observe. Only Gaussians of hole pixels are kept,
+  moved to world space (means AND rotations: the published code rotates only the
+  means), and written into free slots of the fixed-capacity scene.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from fd_jax import camera as camera_lib
+from fd_jax import gaussians as gs
+
+__all__ = ["keep_pixels", "to_world", "merge"]
+
+
+def keep_pixels(new: gs.GaussianScene, keep: jnp.ndarray) -> gs.GaussianScene:
+  """Invalidates Gaussians whose pixel is not in `keep [H, W]` (all layers)."""
+  per_pixel = keep.reshape(-1)
+  layers = new.capacity // per_pixel.shape[0]
+  if layers * per_pixel.shape[0] != new.capacity:
+    raise ValueError(f"{new.capacity} Gaussians are not a whole number of layers of "
+                     f"{per_pixel.shape[0]} pixels")
+  return dataclasses.replace(new, valid=new.valid & jnp.tile(per_pixel, layers))
+
+
+def to_world(scene: gs.GaussianScene, camera: camera_lib.Camera) -> gs.GaussianScene:
+  """Moves a camera-space scene to world space: x_w = R^T (x_c - t), q_w = q(R^T) * q_c.
+
+  View-dependent SH (degree >= 1) is NOT rotated; predictors here emit view-independent
+  colour (higher bands zero) so this is exact for them.
+  """
+  rot = camera.viewmat[:3, :3]
+  t = camera.viewmat[:3, 3]
+  means = (scene.means - t) @ rot  # == R^T (x - t) row-wise
+  q_c2w = gs.rotmat_to_quat(rot.T)
+  quats = gs.quat_multiply(jnp.broadcast_to(q_c2w, scene.quats.shape), scene.quats)
+  return dataclasses.replace(scene, means=means, quats=quats)
+
+
+def merge(scene: gs.GaussianScene, new_world: gs.GaussianScene) -> gs.GaussianScene:
+  """Appends the valid Gaussians of `new_world`, growing the capacity on the host.
+
+  Capacity grows to the next multiple of 16384 that holds everything, so that
+  jitted consumers recompile only when a bucket is crossed.
+  """
+  need = gs.num_valid(scene) + gs.num_valid(new_world)
+  if need > scene.capacity:
+    scene = gs.compact(scene, capacity=-(-need // 16384) * 16384)
+  return gs.append_into_capacity(scene, new_world)

@@ -1,0 +1,293 @@
+"""The FlashDreamer runner: one image in, a completed Gaussian scene out.
+
+Data flow (host stages at the edges, jitted pure functions in the middle):
+  I0 --predictor--> R0 (world = I0's camera frame)
+  for each yaw angle a_i:  render R_{i-1} at g_i -> (I'_i, alpha, depth) -> hole mask
+    -> inpaint (prompt t0) -> I_i -> depth (rendered + completed, aligned)
+    -> predictor(I_i) -> keep hole pixels -> to world -> merge -> Adam over all frames.
+  Outputs go to a staged workdir (see `fd_jax.io.StagedWorkdir`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fd_jax import align
+from fd_jax import backends
+from fd_jax import camera as camera_lib
+from fd_jax import gaussians as gs
+from fd_jax import inputs
+from fd_jax import io as io_lib
+from fd_jax import masking
+from fd_jax import merge
+from fd_jax import metrics
+from fd_jax import optimise
+from fd_jax import ply
+from fd_jax import predictor as predictor_lib
+from fd_jax import rasterizer
+from fd_jax.errors import UserError
+
+__all__ = ["validate_config", "run", "PREDICTORS"]
+
+PREDICTORS = {
+    "geometric": lambda c: predictor_lib.GeometricPredictor(
+        scale_factor=c.predictor.scale_factor, thickness=c.predictor.thickness,
+        opacity=c.predictor.opacity, sh_degree=c.predictor.sh_degree,
+        second_layer=c.predictor.second_layer,
+        second_layer_offset=c.predictor.second_layer_offset,
+        second_layer_opacity=c.predictor.second_layer_opacity),
+}
+
+
+def validate_config(config) -> None:
+  """Checks everything that can be checked before any work or output."""
+  angles = tuple(float(a) for a in config.schedule.angles)
+  if not angles:
+    raise UserError("schedule.angles is empty; give at least one yaw angle, e.g. '(10,-10)'")
+  for a in angles:
+    if not -90.0 < a < 90.0:
+      raise UserError(f"yaw angle {a} is outside (-90, 90) degrees")
+  for registry, kind, name in (
+      (backends.CAPTIONERS, "caption", config.caption.backend),
+      (backends.INPAINTERS, "inpaint", config.inpaint.backend),
+      (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
+      (PREDICTORS, "predictor", config.predictor.backend)):
+    if name not in registry:
+      raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
+  if config.input.width <= 0 or config.input.height <= 0:
+    raise UserError(f"working size {config.input.width}x{config.input.height} must be positive")
+
+
+class _Log:
+  """Progress to stdout and to log.txt in the staging folder."""
+
+  def __init__(self, path):
+    self.lines = []
+    self.path = path
+    self.t0 = time.perf_counter()
+
+  def __call__(self, msg):
+    line = f"[{time.perf_counter() - self.t0:7.1f}s] {msg}"
+    print(line, flush=True)
+    self.lines.append(line)
+
+  def save(self):
+    with io_lib.atomic_write(self.path, "w") as f:
+      f.write("\n".join(self.lines) + "\n")
+
+
+class _Renderer:
+  """Renders a scene at a camera, planning (bucketed) capacities on the host."""
+
+  def __init__(self, config):
+    self.tile_size = int(config.render.tile_size)
+    self.margin = float(config.render.capacity_margin)
+    self.background = jnp.asarray(config.render.background, jnp.float32)
+    self._jitted = {}
+
+  def capacity(self, scene, cameras):
+    means, quats, scales, opacities, _ = gs.activated(scene)
+    caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
+                                     width=c.width, height=c.height, tile_size=self.tile_size,
+                                     margin=self.margin) for c in cameras]
+    return rasterizer.Capacity(max(c.max_intersections for c in caps),
+                               max(c.tile_capacity for c in caps))
+
+  def __call__(self, scene, cam):
+    cap = self.capacity(scene, [cam])
+    key = (cam.width, cam.height, cap)
+    if key not in self._jitted:
+      self._jitted[key] = jax.jit(lambda s, c: rasterizer.render(
+          s, c, background=self.background, tile_size=self.tile_size,
+          tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections))
+    out = self._jitted[key](scene, cam)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def _optimise(config, renderer, scene, frames_list, key, log):
+  cams = [c for c, _, _ in frames_list]
+  cap = renderer.capacity(scene, cams)
+  c0 = cams[0]
+  o = config.optimise
+  settings = optimise.OptimiseSettings(
+      lrs=(("means", o.lr_means), ("quats", o.lr_quats), ("log_scales", o.lr_log_scales),
+           ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
+      width=c0.width, height=c0.height, tile_size=renderer.tile_size,
+      tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
+      frames_per_iter=int(o.frames_per_iter), background=tuple(config.render.background))
+  n_slots = len(config.schedule.angles) + 1
+  pad = n_slots - len(frames_list)
+  targets = np.stack([t for _, t, _ in frames_list] + [frames_list[0][1]] * pad)
+  views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
+  weights = np.array([w for _, _, w in frames_list] + [0.0] * pad, np.float32)
+  frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights))
+  optimiser, step = optimise.make_optimise_step(settings, c0.K)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  for it in range(int(o.iters)):
+    scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))
+    if (it + 1) % int(o.log_every) == 0 or it + 1 == int(o.iters):
+      log(f"    optimise {it + 1}/{o.iters}: L1 {float(aux['loss']):.4f}"
+          + (f"  (overflow {int(aux['overflow'])})" if int(aux["overflow"]) else ""))
+  return scene
+
+
+def run(config, workdir: str) -> dict:
+  """Runs the whole job; returns the metrics dict. Raises UserError for bad input."""
+  validate_config(config)
+  angles = [float(a) for a in config.schedule.angles]
+  view = inputs.load_input(config.input, angles)
+  if view.depth is None and config.depth.input_backend == "auto":
+    raise UserError("no depth for the input image: pass --config.input.depth=FILE or "
+                    "--config.depth.input_backend=constant")
+  caption_backend = backends.make_backend(backends.CAPTIONERS, "caption",
+                                          config.caption.backend, config)
+  inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", config.inpaint.backend,
+                                    config)
+  depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
+                                        config.depth.backend, config)
+  predict = PREDICTORS[config.predictor.backend](config)
+  stage = io_lib.StagedWorkdir(workdir)
+  try:
+    result = _run(config, view, angles, caption_backend, inpainter, depth_backend, predict,
+                  stage)
+    stage.commit()
+    return result
+  except BaseException:
+    stage.discard()
+    raise
+
+
+def _run(config, view, angles, caption_backend, inpainter, depth_backend, predict, stage):
+  log = _Log(stage.file("log.txt"))
+  timing = {}
+  root = jax.random.PRNGKey(int(config.seed))
+  t = time.perf_counter()
+  io_lib.save_json(stage.file("config.json"), json.loads(config.to_json_best_effort()))
+  prompt = caption_backend(view.image, image_name=view.name)
+  with io_lib.atomic_write(stage.file("caption.txt"), "w") as f:
+    f.write(prompt + "\n")
+  log(f"input {view.name} {view.camera.width}x{view.camera.height}; caption: {prompt!r}")
+  timing["caption"] = time.perf_counter() - t
+
+  t = time.perf_counter()
+  depth0 = view.depth
+  if depth0 is None:
+    depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
+  cam0 = view.camera
+  scene = merge.to_world(predict(view.image, depth0, cam0), cam0)
+  scene = gs.compact(scene, capacity=-(-gs.num_valid(scene) // 16384) * 16384)
+  timing["predict"] = time.perf_counter() - t
+  renderer = _Renderer(config)
+  frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
+  # Coverage of the input-only scene R0 at every angle (metrics' "before" and "observed").
+  initial_observed = {
+      a: np.asarray(masking.coverage_mask(renderer(scene, camera_lib.rotate_yaw(cam0, a)).alpha,
+                                          threshold=config.mask.alpha_threshold))
+      for a in sorted(set(angles) | {0.0})}
+  timing.update(render=0.0, inpaint=0.0, depth=0.0, merge=0.0, optimise=0.0)
+  for i, angle in enumerate(angles, start=1):
+    cam = camera_lib.rotate_yaw(cam0, angle)
+    t = time.perf_counter()
+    out = renderer(scene, cam)
+    observed = masking.coverage_mask(out.alpha, threshold=config.mask.alpha_threshold)
+    hole = np.asarray(masking.hole_mask(out.alpha, threshold=config.mask.alpha_threshold,
+                                        dilate_px=config.mask.dilate_px))
+    timing["render"] += time.perf_counter() - t
+    log(f"step {i}/{len(angles)} yaw {angle:+.0f}: coverage {100 * float(np.mean(observed)):.1f}%")
+
+    t = time.perf_counter()
+    seed = int(jax.random.randint(jax.random.fold_in(root, 1000 + i), (), 0, 2**31 - 1))
+    completed = inpainter(out.rgb, hole, prompt=prompt, seed=seed)
+    timing["inpaint"] += time.perf_counter() - t
+
+    t = time.perf_counter()
+    observed_np = np.asarray(observed) & ~hole
+    new_depth = depth_backend(completed, rendered_depth=out.depth, observed=observed_np)
+    if config.depth.align:
+      new_depth, (s, b) = align.align_depth(jnp.asarray(new_depth), jnp.asarray(out.depth),
+                                            jnp.asarray(observed_np),
+                                            fit_shift=config.depth.align_shift,
+                                            iters=config.depth.align_iters)
+      new_depth = np.asarray(new_depth)
+      log(f"    depth aligned: scale {float(s):.4f} shift {float(b):+.4f}")
+    timing["depth"] += time.perf_counter() - t
+
+    t = time.perf_counter()
+    new = merge.keep_pixels(predict(completed, new_depth, cam), jnp.asarray(hole))
+    scene = merge.merge(scene, merge.to_world(new, cam))
+    frames.append((cam, completed, 1.0))
+    timing["merge"] += time.perf_counter() - t
+    log(f"    merged {int(hole.sum())} new Gaussians -> {gs.num_valid(scene)} total")
+    tag = f"{i:02d}_{int(round(angle)):+03d}"
+    io_lib.save_png(stage.file("steps", f"{tag}_render.png"), out.rgb)
+    io_lib.save_png(stage.file("steps", f"{tag}_mask.png"), ~hole)
+    io_lib.save_png(stage.file("steps", f"{tag}_inpainted.png"), completed)
+
+    if config.optimise.enabled and config.optimise.iters > 0:
+      t = time.perf_counter()
+      scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, i), log)
+      timing["optimise"] += time.perf_counter() - t
+
+  t = time.perf_counter()
+  result = _write_outputs(config, view, angles, scene, renderer, initial_observed, stage, log)
+  timing["outputs"] = time.perf_counter() - t
+  result["timing_s"] = {k: round(v, 2) for k, v in timing.items()}
+  result["timing_s"]["total"] = round(sum(timing.values()), 2)
+  io_lib.save_json(stage.file("metrics.json"), result)
+  log(f"done in {result['timing_s']['total']:.1f}s; outputs in {stage.workdir}")
+  log.save()
+  return result
+
+
+def _write_outputs(config, view, angles, scene, renderer, initial_observed, stage, log):
+  cam0 = view.camera
+  final = gs.compact(scene)
+  ply.write_ply(stage.file("scene.ply"), final)
+  io_lib.save_npz(stage.file("scene.npz"), sh_degree=final.sh_degree,
+                  **{k: getattr(final, k) for k in ("means", "quats", "log_scales",
+                                                    "opacity_logits", "sh", "valid")})
+  per_angle = {}
+  renders = {}
+  for angle in sorted(set(angles) | {0.0}):
+    out = renderer(scene, camera_lib.rotate_yaw(cam0, angle))
+    renders[angle] = out.rgb
+    io_lib.save_png(stage.file("views", f"{int(round(angle)):+03d}.png"), out.rgb)
+    observed = np.asarray(masking.coverage_mask(out.alpha,
+                                                threshold=config.mask.alpha_threshold))
+    entry = {"coverage_before": float(np.mean(initial_observed[angle])),
+             "coverage_after": float(np.mean(observed))}
+    truth = view.ground_truth.get(angle)
+    if truth is not None:
+      seen = initial_observed[angle]  # pixels the input-only scene R0 already covered
+      entry["psnr"] = float(metrics.psnr(out.rgb, truth))
+      entry["ssim"] = float(metrics.ssim(out.rgb, truth))
+      entry["psnr_observed"] = float(metrics.psnr(out.rgb, truth, seen))
+      entry["psnr_hole"] = float(metrics.psnr(out.rgb, truth, ~seen))
+    per_angle[f"{angle:g}"] = entry
+  _contact_sheet(stage, view, angles, renders)
+  if config.output.turntable:
+    lo, hi = min(angles + [0.0]), max(angles + [0.0])
+    sweep = np.concatenate([np.linspace(lo, hi, config.output.turntable_frames),
+                            np.linspace(hi, lo, config.output.turntable_frames)])
+    io_lib.save_gif(stage.file("turntable.gif"),
+                    [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb for a in sweep])
+  for a, e in per_angle.items():
+    log(f"  yaw {a:>4}: coverage {100 * e['coverage_before']:.1f}% -> "
+        f"{100 * e['coverage_after']:.1f}%" +
+        (f", PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f}" if "psnr" in e else ""))
+  return {"angles": per_angle, "num_gaussians": gs.num_valid(scene), "caption_file": "caption.txt"}
+
+
+def _contact_sheet(stage, view, angles, renders):
+  order = sorted(set(angles) | {0.0})
+  rows = [np.concatenate([renders[a] for a in order], 1)]
+  if view.ground_truth:
+    rows.append(np.concatenate([view.ground_truth.get(a, np.zeros_like(renders[a]))
+                                for a in order], 1))
+  io_lib.save_png(stage.file("contact_sheet.png"), np.concatenate(rows, 0))

@@ -1,0 +1,99 @@
+"""Per-pixel Gaussian predictors (Flash3D-style): image + depth -> camera-space Gaussians.
+
+  image [H, W, 3] float32 in [0, 1]; depth [H, W] float32 camera z in metres (> 0).
+  The Gaussian of pixel (u, v) sits on its ray at the given depth:
+    mean = depth * K^-1 [u + 0.5, v + 0.5, 1]   (camera coordinates, OpenCV axes).
+  Output scenes are in CAMERA coordinates of the given camera, with N = H * W * layers
+  Gaussians in row-major pixel order (layer-major when there are two layers), so the
+  Gaussian of pixel i of layer l is at index l * H * W + i. `merge.to_world` moves
+  them (means and rotations) into world space.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Protocol
+
+import jax
+import jax.numpy as jnp
+
+from fd_jax import camera as camera_lib
+from fd_jax import gaussians as gs
+
+__all__ = ["GaussianPredictor", "GeometricPredictor", "pixel_rays", "unproject"]
+
+
+class GaussianPredictor(Protocol):
+  """image [H,W,3], depth [H,W], camera -> camera-space GaussianScene (see module doc)."""
+
+  def __call__(self, image: jax.Array, depth: jax.Array,
+               camera: camera_lib.Camera) -> gs.GaussianScene:
+    ...
+
+
+def pixel_rays(camera: camera_lib.Camera) -> jax.Array:
+  """Rays K^-1 [u + 0.5, v + 0.5, 1] of every pixel, [H, W, 3] with z = 1."""
+  v, u = jnp.meshgrid(jnp.arange(camera.height, dtype=jnp.float32),
+                      jnp.arange(camera.width, dtype=jnp.float32), indexing="ij")
+  x = (u + 0.5 - camera.cx) / camera.fx
+  y = (v + 0.5 - camera.cy) / camera.fy
+  return jnp.stack([x, y, jnp.ones_like(x)], -1)
+
+
+def unproject(depth: jax.Array, camera: camera_lib.Camera) -> jax.Array:
+  """Camera-space points [H, W, 3] of a depth map (camera z)."""
+  return pixel_rays(camera) * depth[..., None]
+
+
+def _ray_quats(rays: jax.Array) -> jax.Array:
+  """Quaternions [H*W, 4] rotating local +z onto each (unit) ray direction."""
+  d = rays / jnp.linalg.norm(rays, axis=-1, keepdims=True)
+  # Half-way quaternion between z = (0, 0, 1) and d: (1 + d.z, z x d).
+  w = 1.0 + d[..., 2]
+  q = jnp.stack([w, -d[..., 1], d[..., 0], jnp.zeros_like(w)], -1)
+  return gs.normalize_quats(q.reshape(-1, 4))
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometricPredictor:
+  """Places one (or two) Gaussians per pixel on the given depth, no learning.
+
+  Std dev across the ray = `scale_factor` * depth / focal (the pixel footprint), along
+  the ray `thickness` times that, so surfaces are thin discs facing the camera.
+  Colour is the pixel colour (SH DC), opacity constant. The optional second layer sits
+  `second_layer_offset` (relative) behind the first, to fill small disocclusions.
+  """
+
+  scale_factor: float = 0.8
+  thickness: float = 0.1
+  opacity: float = 0.95
+  sh_degree: int = 0
+  second_layer: bool = False
+  second_layer_offset: float = 0.05
+  second_layer_opacity: float = 0.5
+
+  def __call__(self, image, depth, camera) -> gs.GaussianScene:
+    image = jnp.asarray(image, jnp.float32)
+    depth = jnp.asarray(depth, jnp.float32)
+    if image.shape[:2] != (camera.height, camera.width) or depth.shape != image.shape[:2]:
+      raise ValueError(f"image {image.shape} / depth {depth.shape} do not match the "
+                       f"{camera.width}x{camera.height} camera")
+    rays = pixel_rays(camera)
+    quats = _ray_quats(rays)
+    focal = 0.5 * (camera.fx + camera.fy)
+    layers = [(depth, self.opacity)]
+    if self.second_layer:
+      layers.append((depth * (1.0 + self.second_layer_offset), self.second_layer_opacity))
+    scenes = []
+    for layer_depth, opacity in layers:
+      means = (rays * layer_depth[..., None]).reshape(-1, 3)
+      # Distance along the ray grows like depth * |ray|; the footprint with it.
+      footprint = self.scale_factor * layer_depth.reshape(-1) / focal
+      footprint = footprint * jnp.linalg.norm(rays, axis=-1).reshape(-1)
+      scales = jnp.stack([footprint, footprint, self.thickness * footprint], -1)
+      n = means.shape[0]
+      scenes.append(gs.make_scene(
+          means=means, quats=quats, scales=scales, opacities=jnp.full((n,), opacity),
+          colors=image.reshape(-1, 3), sh_degree=self.sh_degree,
+          valid=jnp.isfinite(layer_depth.reshape(-1)) & (layer_depth.reshape(-1) > 0)))
+    return scenes[0] if len(scenes) == 1 else gs.concatenate(scenes)
