@@ -75,7 +75,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
 
   c.optimise = ml_collections.ConfigDict()
   c.optimise.enabled = True
-  c.optimise.iters = 30  # Adam iterations after each merge.
+  c.optimise.iters = 10  # Adam iterations after each merge.
   c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
   c.optimise.lr_means = 1e-4
   c.optimise.lr_quats = 1e-3

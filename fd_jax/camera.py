@@ -71,8 +71,7 @@ jax.tree_util.register_dataclass(Camera)
 
 def make_camera(*, fx, fy, cx, cy, width: int, height: int, viewmat=None) -> Camera:
   """Builds a camera; `viewmat` defaults to the identity (camera at the origin)."""
-  if width <= 0 or height <= 0:
-    raise ValueError(f"camera size must be positive, got {width}x{height}")
+  _check_size(width, height)
   if viewmat is None:
     viewmat = np.eye(4, dtype=np.float32)
   viewmat = jnp.asarray(viewmat, jnp.float32)
@@ -129,8 +128,14 @@ def move_backward(camera: Camera, distance) -> Camera:
   return translate(camera, jnp.stack([0.0, 0.0, -jnp.asarray(distance, jnp.float32)]))
 
 
+def _check_size(width: int, height: int) -> None:
+  if width <= 0 or height <= 0:
+    raise ValueError(f"image size must be positive, got {width}x{height}")
+
+
 def resize(camera: Camera, width: int, height: int) -> Camera:
   """Intrinsics for the image resized to `width x height` (pixel-centre aligned)."""
+  _check_size(width, height)
   sx = width / camera.width
   sy = height / camera.height
   # Continuous coordinates scale exactly: u' = sx * u, so cx' = sx * cx.
@@ -140,6 +145,7 @@ def resize(camera: Camera, width: int, height: int) -> Camera:
 
 def crop(camera: Camera, left: int, top: int, width: int, height: int) -> Camera:
   """Intrinsics for the sub-image [top:top+height, left:left+width]."""
+  _check_size(width, height)
   if left < 0 or top < 0 or left + width > camera.width or top + height > camera.height:
     raise ValueError(
         f"crop ({left},{top},{width}x{height}) outside the {camera.width}x{camera.height} image")
@@ -149,5 +155,7 @@ def crop(camera: Camera, left: int, top: int, width: int, height: int) -> Camera
 
 def pad(camera: Camera, left: int, top: int, right: int, bottom: int) -> Camera:
   """Intrinsics for the image zero-padded by the given pixel counts."""
+  if min(left, top, right, bottom) < 0:
+    raise ValueError(f"padding must be >= 0, got {(left, top, right, bottom)}")
   return Camera(camera.fx, camera.fy, camera.cx + left, camera.cy + top, camera.viewmat,
                 int(camera.width + left + right), int(camera.height + top + bottom))

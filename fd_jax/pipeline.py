@@ -90,14 +90,28 @@ class _Renderer:
     self.margin = float(config.render.capacity_margin)
     self.background = jnp.asarray(config.render.background, jnp.float32)
     self._jitted = {}
+    self._steps = {}
+    self._cap = rasterizer.Capacity(0, 0)
 
   def capacity(self, scene, cameras):
+    """Capacity for these cameras; it only grows, so compiled functions are reused."""
     means, quats, scales, opacities, _ = gs.activated(scene)
     caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
-                                     width=c.width, height=c.height, tile_size=self.tile_size,
-                                     margin=self.margin) for c in cameras]
-    return rasterizer.Capacity(max(c.max_intersections for c in caps),
+                                     width=c.width, height=c.height, tile_size=self.tile_size)
+            for c in cameras]
+    need = rasterizer.Capacity(max(c.max_intersections for c in caps),
                                max(c.tile_capacity for c in caps))
+    if need.max_intersections > self._cap.max_intersections or (
+        need.tile_capacity > self._cap.tile_capacity):
+      self._cap = rasterizer.Capacity(
+          max(self._cap.max_intersections, int(need.max_intersections * self.margin)),
+          max(self._cap.tile_capacity, int(need.tile_capacity * self.margin)))
+    return self._cap
+
+  def optimise_step(self, settings, K):
+    if settings not in self._steps:
+      self._steps[settings] = optimise.make_optimise_step(settings, K)
+    return self._steps[settings]
 
   def __call__(self, scene, cam):
     cap = self.capacity(scene, [cam])
@@ -127,7 +141,7 @@ def _optimise(config, renderer, scene, frames_list, key, log):
   views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
   weights = np.array([w for _, _, w in frames_list] + [0.0] * pad, np.float32)
   frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights))
-  optimiser, step = optimise.make_optimise_step(settings, c0.K)
+  optimiser, step = renderer.optimise_step(settings, c0.K)
   opt_state = optimiser.init(optimise.trainable(scene))
   for it in range(int(o.iters)):
     scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))

@@ -22,6 +22,7 @@ C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.37317633259
 
 def eval_sh(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
   """Evaluates SH(dir) per Gaussian, [N, 3]; no +0.5 offset, no clamp."""
+  _check_coeffs(degree, sh)
   result = C0 * sh[:, 0]
   if degree == 0:
     return result
@@ -49,12 +50,15 @@ def eval_sh(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
           + C3[6] * x * (xx - 3.0 * yy) * sh[:, 15])
 
 
-def sh_to_color(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
-  """Colour [N, 3] = max(SH(dir) + 0.5, 0)."""
+def _check_coeffs(degree: int, sh) -> None:
   if not 0 <= degree <= 3:
     raise ValueError(f"SH degree must be in 0..3, got {degree}")
   k = (degree + 1) ** 2
   if sh.ndim != 3 or sh.shape[1] < k or sh.shape[2] != 3:
     raise ValueError(f"SH coefficients of shape {sh.shape} do not fit degree {degree} "
                      f"(need [N, {k}, 3])")
+
+
+def sh_to_color(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
+  """Colour [N, 3] = max(SH(dir) + 0.5, 0)."""
   return jnp.maximum(eval_sh(degree, sh, dirs) + 0.5, 0.0)

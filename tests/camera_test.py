@@ -261,16 +261,18 @@ def test_crop_outside_raises(box):
     cam.crop(c, *box)
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: crop/resize accept non-positive sizes")
-@pytest.mark.parametrize("op", ["crop_neg_width", "crop_zero_height", "resize_zero"])
+@pytest.mark.parametrize("op", ["crop_neg_width", "crop_zero_height", "resize_zero",
+                                "pad_negative"])
 def test_non_positive_sizes_raise(op):
-  """Like make_camera, crop and resize should reject empty or negative image sizes."""
+  """Like make_camera, crop, resize and pad reject empty or negative image sizes."""
   c, _, _ = _posed_camera(9)
   with pytest.raises(ValueError):
     if op == "crop_neg_width":
       cam.crop(c, 10, 0, -5, 10)
     elif op == "crop_zero_height":
       cam.crop(c, 0, 5, 10, 0)
+    elif op == "pad_negative":
+      cam.pad(c, 0, -1, 0, 0)
     else:
       cam.resize(c, 0, H)
 

@@ -158,3 +158,9 @@ def test_zero_direction_finite_value_and_gradient():
   plus_z[:8] = [0.0, 0.0, 1.0]
   np.testing.assert_allclose(_color(3, coeffs, dirs)[:8], _color(3, coeffs, plus_z)[:8],
                              rtol=1e-6)
+
+
+def test_eval_sh_rejects_too_few_coefficients():
+  """Indexing past K would be clamped silently by JAX; it must be an error instead."""
+  with pytest.raises(ValueError, match="degree 3"):
+    sh_lib.eval_sh(3, jnp.ones((2, 4, 3)), jnp.ones((2, 3)))

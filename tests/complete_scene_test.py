@@ -1,0 +1,87 @@
+"""End-to-end runs of experiments/complete_scene.py (the absl program) and its errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PROGRAM = os.path.join(ROOT, "experiments", "complete_scene.py")
+
+
+def run_program(workdir, *overrides, variant="smoke"):
+  cmd = [sys.executable, PROGRAM, f"--config={ROOT}/configs/default.py:{variant}",
+         f"--workdir={workdir}", *overrides]
+  return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+
+
+@pytest.mark.slow
+def test_smoke_run_writes_every_output(tmp_path):
+  workdir = tmp_path / "run"
+  proc = run_program(workdir, "--config.schedule.angles=(10,)")
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  for name in ("config.json", "caption.txt", "scene.ply", "scene.npz", "metrics.json",
+               "log.txt", "contact_sheet.png", "turntable.gif", "views/+00.png",
+               "views/+10.png", "steps/01_+10_render.png", "steps/01_+10_mask.png",
+               "steps/01_+10_inpainted.png"):
+    assert (workdir / name).is_file(), name
+  metrics = json.loads((workdir / "metrics.json").read_text())
+  entry = metrics["angles"]["10"]
+  assert entry["coverage_after"] == pytest.approx(1.0)
+  assert entry["coverage_before"] < 0.95
+  assert np.isfinite(entry["psnr"]) and entry["psnr"] > 12
+  assert set(metrics["timing_s"]) >= {"predict", "render", "inpaint", "optimise", "total"}
+  assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+
+
+def _image(tmp_path, name="img.png", size=(64, 48)):
+  path = tmp_path / name
+  Image.fromarray(np.random.default_rng(0).integers(0, 255, (*size[::-1], 3), np.uint8)).save(path)
+  return path
+
+
+@pytest.mark.parametrize("case", [
+    "missing_image", "not_an_image", "depth_wrong_shape", "depth_nan", "bad_intrinsics",
+    "angle_out_of_range", "empty_schedule", "unknown_backend", "unwritable_workdir",
+])
+def test_bad_input_is_one_line_error_exit_2_no_outputs(tmp_path, case):
+  img = _image(tmp_path)
+  depth = tmp_path / "d.npy"
+  np.save(depth, np.full((48, 64), 2.0, np.float32))
+  args = [f"--config.input.image={img}", f"--config.input.depth={depth}"]
+  workdir = tmp_path / "out"
+  if case == "missing_image":
+    args[0] = f"--config.input.image={tmp_path / 'nope.png'}"
+  elif case == "not_an_image":
+    (tmp_path / "x.png").write_text("hello")
+    args[0] = f"--config.input.image={tmp_path / 'x.png'}"
+  elif case == "depth_wrong_shape":
+    np.save(depth, np.ones((10, 10), np.float32))
+  elif case == "depth_nan":
+    bad = np.full((48, 64), 2.0, np.float32)
+    bad[3, 4] = np.nan
+    np.save(depth, bad)
+  elif case == "bad_intrinsics":
+    args.append("--config.input.cx=500")
+    args.append("--config.input.fx=50")
+  elif case == "angle_out_of_range":
+    args.append("--config.schedule.angles=(10,95)")
+  elif case == "empty_schedule":
+    args.append("--config.schedule.angles=()")
+  elif case == "unknown_backend":
+    args.append("--config.inpaint.backend=magic")
+  elif case == "unwritable_workdir":
+    (tmp_path / "file").write_text("x")
+    workdir = tmp_path / "file" / "out"
+  proc = run_program(workdir, *args)
+  assert proc.returncode == 2, (proc.stdout[-500:], proc.stderr[-1500:])
+  lines = [l for l in proc.stderr.strip().splitlines() if l.startswith("error:")]
+  assert len(lines) == 1, proc.stderr
+  assert "Traceback" not in proc.stderr
+  if case != "unwritable_workdir":
+    assert not workdir.exists()
+  assert not [p for p in os.listdir(tmp_path) if "partial" in p]
