@@ -252,15 +252,21 @@ def _alpha_terms(attr, pix):
   return dx, dy, gauss, raw, alpha, contributes
 
 
-def _forward_step(attr, pix, state):
-  """Composites one Gaussian slot (attr [T, 10]) into the running state."""
-  trans, acc_rgb, acc_z, done = state
-  _, _, _, _, alpha, contributes = _alpha_terms(attr, pix)
+def _blend(alpha, contributes, trans, done):
+  """The 3DGS stopping rule for one slot: (used, stopped, next T, weight a T) [T, P]."""
   contributes &= ~done
   next_t = trans * (1.0 - alpha)
   stop = contributes & (next_t <= T_MIN)
   use = contributes & ~stop
   w = jnp.where(use, alpha * trans, 0.0)
+  return use, stop, next_t, w
+
+
+def _forward_step(attr, pix, state):
+  """Composites one Gaussian slot (attr [T, 10]) into the running state."""
+  trans, acc_rgb, acc_z, done = state
+  _, _, _, _, alpha, contributes = _alpha_terms(attr, pix)
+  use, stop, next_t, w = _blend(alpha, contributes, trans, done)
   acc_rgb = acc_rgb + w[..., None] * attr[:, None, 6:9]
   acc_z = acc_z + w * attr[:, 9:10]
   trans = jnp.where(use, next_t, trans)
@@ -322,11 +328,7 @@ def _composite_bwd(res, cotangents):
 
   def step(attr, trans, prefix, done):
     dx, dy, gauss, raw, alpha, contributes = _alpha_terms(attr, pix)
-    contributes &= ~done
-    next_t = trans * (1.0 - alpha)
-    stop = contributes & (next_t <= T_MIN)
-    use = contributes & ~stop
-    w = jnp.where(use, alpha * trans, 0.0)
+    use, stop, next_t, w = _blend(alpha, contributes, trans, done)
     color = attr[:, None, 6:9]
     s = jnp.sum(g_rgb * color, -1) + g_z * attr[:, 9:10]
     prefix = prefix + w * s
