@@ -1,0 +1,116 @@
+"""Unit tests of the pipeline's pure stages: masking, align, merge, predictor, metrics."""
+
+import numpy as np
+import pytest
+import jax.numpy as jnp
+from scipy import ndimage
+from skimage.metrics import structural_similarity
+
+from fd_jax import align, camera, gaussians as gs, masking, merge, metrics, predictor
+from fd_jax import rasterizer
+
+
+def test_dilate_matches_scipy():
+  rng = np.random.default_rng(0)
+  m = rng.uniform(size=(20, 31)) > 0.93
+  for p in (0, 1, 3):
+    want = ndimage.binary_dilation(m, np.ones((2 * p + 1,) * 2, bool)) if p else m
+    np.testing.assert_array_equal(np.asarray(masking.dilate(jnp.asarray(m), pixels=p)), want)
+
+
+def test_hole_mask_thresholds_alpha():
+  alpha = jnp.array([[0.1, 0.6], [0.49, 0.51]])
+  np.testing.assert_array_equal(np.asarray(masking.hole_mask(alpha, threshold=0.5, dilate_px=0)),
+                                [[True, False], [True, False]])
+
+
+@pytest.mark.parametrize("fit_shift", [False, True])
+def test_align_recovers_scale_and_shift_despite_outliers(fit_shift):
+  rng = np.random.default_rng(1)
+  depth = rng.uniform(1, 5, (40, 50)).astype(np.float32)
+  s, b = 1.7, (0.3 if fit_shift else 0.0)
+  target = s * depth + b
+  target[rng.uniform(size=target.shape) < 0.2] = 50.0  # 20 % gross outliers
+  mask = np.ones_like(depth, bool)
+  _, (s_fit, b_fit) = align.align_depth(jnp.asarray(depth), jnp.asarray(target),
+                                        jnp.asarray(mask), fit_shift=fit_shift, iters=15)
+  assert float(s_fit) == pytest.approx(s, rel=1e-3)
+  assert float(b_fit) == pytest.approx(b, abs=1e-2)
+
+
+def test_align_with_too_few_pixels_is_identity():
+  d = jnp.ones((4, 4))
+  _, (s, b) = align.align_depth(d, 2 * d, jnp.zeros((4, 4), bool), fit_shift=True, iters=3)
+  assert (float(s), float(b)) == (1.0, 0.0)
+
+
+def _camera(yaw=0.0):
+  cam = camera.make_camera(fx=40.0, fy=40.0, cx=16.0, cy=12.0, width=32, height=24)
+  return camera.translate(camera.rotate_yaw(cam, yaw), jnp.array([0.1, 0.0, -0.2]))
+
+
+def test_predictor_places_gaussians_on_the_pixel_rays():
+  cam = _camera()
+  depth = jnp.full((24, 32), 2.0)
+  image = jnp.asarray(np.random.default_rng(2).uniform(size=(24, 32, 3)), jnp.float32)
+  scene = predictor.GeometricPredictor(sh_degree=1)(image, depth, cam)
+  assert scene.capacity == 24 * 32 and scene.sh_degree == 1
+  # Pixel (u=5, v=7) centre projects back onto itself.
+  m = np.asarray(scene.means[7 * 32 + 5])
+  assert m[2] == pytest.approx(2.0)
+  assert 40 * m[0] / m[2] + 16 == pytest.approx(5.5, abs=1e-5)
+  assert 40 * m[1] / m[2] + 12 == pytest.approx(7.5, abs=1e-5)
+  np.testing.assert_allclose(np.asarray(gs.sh_dc_to_rgb(scene.sh[:, 0])),
+                             np.asarray(image).reshape(-1, 3), atol=1e-6)
+  two = predictor.GeometricPredictor(second_layer=True)(image, depth, cam)
+  assert two.capacity == 2 * 24 * 32
+
+
+def test_to_world_moves_means_and_rotations():
+  """A camera-space scene rendered at identity == its world version rendered at the camera."""
+  cam = _camera(yaw=20.0)
+  rng = np.random.default_rng(3)
+  n = 30
+  scene = gs.make_scene(
+      means=np.stack([rng.uniform(-1, 1, n), rng.uniform(-0.7, 0.7, n), rng.uniform(2, 4, n)], -1),
+      quats=rng.normal(size=(n, 4)), scales=rng.uniform(0.05, 0.3, (n, 3)) * [1, 0.2, 1],
+      opacities=rng.uniform(0.3, 0.9, n), colors=rng.uniform(size=(n, 3)))
+  at_origin = camera.make_camera(fx=40.0, fy=40.0, cx=16.0, cy=12.0, width=32, height=24)
+  want = rasterizer.render(scene, at_origin)
+  got = rasterizer.render(merge.to_world(scene, cam), cam)
+  np.testing.assert_allclose(np.asarray(got.rgb), np.asarray(want.rgb), atol=2e-5)
+  np.testing.assert_allclose(np.asarray(got.depth), np.asarray(want.depth), atol=1e-4)
+
+
+def test_merge_keeps_only_hole_pixels_and_grows_capacity():
+  cam = _camera()
+  new = predictor.GeometricPredictor()(jnp.zeros((24, 32, 3)), jnp.full((24, 32), 2.0), cam)
+  hole = np.zeros((24, 32), bool)
+  hole[:, -5:] = True
+  kept = merge.keep_pixels(new, jnp.asarray(hole))
+  assert gs.num_valid(kept) == hole.sum()
+  base = gs.compact(new, capacity=new.capacity)  # full: no free slot
+  merged = merge.merge(base, kept)
+  assert gs.num_valid(merged) == new.capacity + hole.sum()
+  assert merged.capacity % 16384 == 0
+
+
+def test_psnr_and_masked_psnr():
+  a = np.zeros((4, 4, 3), np.float32)
+  b = a.copy()
+  b[0, 0] = 0.1
+  assert float(metrics.psnr(a, b)) == pytest.approx(10 * np.log10(1 / (0.01 / 16)), rel=1e-5)
+  mask = np.zeros((4, 4), bool)
+  mask[0, 0] = True
+  assert float(metrics.psnr(a, b, mask)) == pytest.approx(20.0, rel=1e-5)
+  assert np.isnan(float(metrics.psnr(a, b, np.zeros((4, 4), bool))))
+
+
+def test_ssim_matches_skimage():
+  rng = np.random.default_rng(4)
+  a = rng.uniform(size=(40, 48, 3)).astype(np.float32)
+  b = np.clip(a + 0.1 * rng.normal(size=a.shape), 0, 1).astype(np.float32)
+  want = structural_similarity(a, b, channel_axis=-1, data_range=1.0, gaussian_weights=True,
+                               sigma=1.5, use_sample_covariance=False)
+  # skimage averages over the full image with edge cropping of (win-1)/2 = 5 pixels, as we do.
+  assert float(metrics.ssim(a, b)) == pytest.approx(want, abs=2e-3)
