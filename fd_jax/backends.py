@@ -20,6 +20,7 @@ from typing import Callable, Protocol
 import cv2
 import numpy as np
 
+from fd_jax import io as io_lib
 from fd_jax.errors import UserError
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "CAPTIONERS",
     "INPAINTERS",
     "DEPTH_ESTIMATORS",
+    "check_backend_name",
     "make_backend",
     "complete_depth",
 ]
@@ -117,10 +119,9 @@ class OpenCVInpainter:
     mask = np.asarray(mask, bool)
     if not mask.any():
       return np.asarray(image, np.float32).copy()
-    img8 = np.clip(np.round(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
     if mask.all():  # Nothing to propagate from: a neutral grey.
       return np.full(image.shape, 0.5, np.float32)
-    out = cv2.inpaint(img8, mask.astype(np.uint8) * 255, self.radius, self.flag)
+    out = cv2.inpaint(io_lib.to_uint8(image), mask.astype(np.uint8) * 255, self.radius, self.flag)
     out = out.astype(np.float32) / 255.0
     return np.where(mask[..., None], out, image).astype(np.float32)
 
@@ -177,7 +178,6 @@ class FileDepth:
   """Depth read from a file (.npy metres, or 16-bit PNG scaled by `png_scale`)."""
 
   def __init__(self, path: str, png_scale: float):
-    from fd_jax import io as io_lib  # pylint: disable=import-outside-toplevel
     if not path:
       raise UserError("depth.backend=file needs --config.input.depth=FILE")
     self.depth = io_lib.load_depth(path, png_scale=png_scale)
@@ -205,8 +205,13 @@ DEPTH_ESTIMATORS: dict[str, Callable] = {
 }
 
 
-def make_backend(registry: dict[str, Callable], kind: str, name: str, config):
-  """Instantiates `name` from `registry`; unknown names are a UserError listing choices."""
+def check_backend_name(registry: dict[str, Callable], kind: str, name: str) -> None:
+  """Unknown names are a UserError listing the choices."""
   if name not in registry:
     raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
+
+
+def make_backend(registry: dict[str, Callable], kind: str, name: str, config):
+  """Instantiates `name` from `registry` (see `check_backend_name`)."""
+  check_backend_name(registry, kind, name)
   return registry[name](config)

@@ -30,7 +30,6 @@ class InputView:
   camera: camera_lib.Camera
   name: str
   ground_truth: dict = dataclasses.field(default_factory=dict)
-  ground_truth_depth: dict = dataclasses.field(default_factory=dict)
 
 
 def validate_depth(depth: np.ndarray, shape, what: str) -> np.ndarray:
@@ -89,15 +88,12 @@ def _synthetic_input(cfg, angles):
   cam = synthetic.default_camera(width=cfg.width, height=cfg.height,
                                  hfov_deg=cfg.synthetic_hfov_deg)
   image, depth = synthetic.render_view(room, cam)
-  truth, truth_depth = {}, {}
-  for a in sorted(set(angles) | {0.0}):
-    rgb, d = synthetic.render_view(room, camera_lib.rotate_yaw(cam, a))
-    truth[float(a)], truth_depth[float(a)] = rgb, d
+  truth = {float(a): synthetic.render_view(room, camera_lib.rotate_yaw(cam, a))[0]
+           for a in sorted(set(angles) | {0.0})}
   # The pipeline works in the input camera's frame: make it the world origin.
   world_cam = camera_lib.make_camera(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                                      width=cam.width, height=cam.height)
-  return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth,
-                   truth_depth)
+  return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth)
 
 
 def load_input(cfg, angles) -> InputView:

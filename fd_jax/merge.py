@@ -16,7 +16,9 @@ import jax.numpy as jnp
 from fd_jax import camera as camera_lib
 from fd_jax import gaussians as gs
 
-__all__ = ["keep_pixels", "to_world", "merge"]
+__all__ = ["keep_pixels", "to_world", "merge", "capacity_for"]
+
+CAPACITY_BUCKET = 16384  # Scene capacities are multiples of this.
 
 
 def keep_pixels(new: gs.GaussianScene, keep: jnp.ndarray) -> gs.GaussianScene:
@@ -43,13 +45,18 @@ def to_world(scene: gs.GaussianScene, camera: camera_lib.Camera) -> gs.GaussianS
   return dataclasses.replace(scene, means=means, quats=quats)
 
 
+def capacity_for(n: int) -> int:
+  """The smallest multiple of CAPACITY_BUCKET that holds n Gaussians."""
+  return -(-n // CAPACITY_BUCKET) * CAPACITY_BUCKET
+
+
 def merge(scene: gs.GaussianScene, new_world: gs.GaussianScene) -> gs.GaussianScene:
   """Appends the valid Gaussians of `new_world`, growing the capacity on the host.
 
-  Capacity grows to the next multiple of 16384 that holds everything, so that
-  jitted consumers recompile only when a bucket is crossed.
+  Capacity grows to `capacity_for(everything)`, so that jitted consumers recompile
+  only when a bucket is crossed.
   """
   need = gs.num_valid(scene) + gs.num_valid(new_world)
   if need > scene.capacity:
-    scene = gs.compact(scene, capacity=-(-need // 16384) * 16384)
+    scene = gs.compact(scene, capacity=capacity_for(need))
   return gs.append_into_capacity(scene, new_world)

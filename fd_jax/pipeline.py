@@ -58,8 +58,7 @@ def validate_config(config) -> None:
       (backends.INPAINTERS, "inpaint", config.inpaint.backend),
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (PREDICTORS, "predictor", config.predictor.backend)):
-    if name not in registry:
-      raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
+    backends.check_backend_name(registry, kind, name)
   if config.input.width <= 0 or config.input.height <= 0:
     raise UserError(f"working size {config.input.width}x{config.input.height} must be positive")
 
@@ -195,7 +194,7 @@ def _run(config, view, angles, caption_backend, inpainter, depth_backend, predic
     depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
   cam0 = view.camera
   scene = merge.to_world(predict(view.image, depth0, cam0), cam0)
-  scene = gs.compact(scene, capacity=-(-gs.num_valid(scene) // 16384) * 16384)
+  scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene)))
   timing["predict"] = time.perf_counter() - t
   renderer = _Renderer(config)
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
