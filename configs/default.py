@@ -37,9 +37,9 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
 
   c.predictor = ml_collections.ConfigDict()
   c.predictor.backend = "geometric"
-  c.predictor.scale_factor = 0.8  # Gaussian std dev = factor * depth / focal (pixel footprint).
+  c.predictor.scale_factor = 0.5  # Gaussian std dev = factor * depth / focal (pixel footprint).
   c.predictor.thickness = 0.1  # Std dev along the ray, relative to the footprint.
-  c.predictor.opacity = 0.95
+  c.predictor.opacity = 0.99
   c.predictor.sh_degree = 0
   c.predictor.second_layer = False  # A second Gaussian behind each pixel (fills disocclusions).
   c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
@@ -50,7 +50,11 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   # protocol is -30..30 in 10 degree steps; visiting outward and alternating keeps each
   # inpainted strip thin.
   c.schedule.angles = (10.0, -10.0, 20.0, -20.0, 30.0, -30.0)
-  c.schedule.backward = 0.0  # Metres to move back (published 'backward' pose); 0 = none.
+  # A named schedule (fd_jax.schedule.PRESETS: outward10, outward5, ascending,
+  # published_script) replaces `angles` when set.
+  c.schedule.preset = ""
+  # Metres to move back after the yaw poses (the published 'backward' pose); 0 = none.
+  c.schedule.backward = 0.0
 
   c.mask = ml_collections.ConfigDict()
   c.mask.alpha_threshold = 0.5  # Observed where the rendered alpha exceeds this.
@@ -87,12 +91,16 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
 
   c.render = ml_collections.ConfigDict()
   c.render.tile_size = 8
+  # Low-pass added to every projected covariance (px^2). 3DGS/gsplat use 0.3; 0.1 keeps
+  # per-pixel Gaussians sharper (+3 dB on rotated views of the demo, see README).
+  c.render.eps2d = 0.1
   c.render.capacity_margin = 1.3  # Head room when planning rasterizer capacities.
   c.render.background = (0.0, 0.0, 0.0)
 
   c.output = ml_collections.ConfigDict()
   c.output.turntable = True
-  c.output.turntable_frames = 24
+  c.output.turntable_frames = 24  # Frames per sweep (there and back).
+  c.output.turntable_format = "mp4"  # mp4 (falls back to gif without an encoder) or gif.
 
   if variant == "smoke":
     c.input.width, c.input.height = 128, 72

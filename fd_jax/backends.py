@@ -192,7 +192,10 @@ class FileDepth:
 
 CAPTIONERS: dict[str, Callable] = {
     "static": lambda c: StaticCaptioner(c.caption.prompt),
-    "mapping": lambda c: MappingCaptioner(c.caption.mapping_file),
+    # In the Replica-20 layout the mapping sits at input/image_prompt_mapping.json.
+    "mapping": lambda c: MappingCaptioner(c.caption.mapping_file or (
+        os.path.join(c.input.dataset, "input", "image_prompt_mapping.json")
+        if c.input.dataset else "")),
 }
 INPAINTERS: dict[str, Callable] = {
     "opencv_telea": lambda c: OpenCVInpainter("telea", c.inpaint.radius),

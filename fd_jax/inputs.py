@@ -4,19 +4,21 @@
   resize to the working size (width x height), intrinsics following every step.
   Output `InputView`: image float32 [h, w, 3] in [0, 1], depth float32 [h, w] metres
   or None, camera at the world origin (identity viewmat), ground truth
-  {angle_deg: image [h, w, 3]} when known (the synthetic room), and a name.
+  {schedule.Pose: image [h, w, 3]} when known (the synthetic room, a dataset), and a name.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import cv2
 import numpy as np
 
 from fd_jax import camera as camera_lib
 from fd_jax import io as io_lib
+from fd_jax import replica
 from fd_jax import synthetic
 from fd_jax.errors import UserError
 
@@ -83,28 +85,84 @@ def _intrinsics(cfg, width: int, height: int):
   return fx, fy, cx, cy
 
 
-def _synthetic_input(cfg, angles):
+def _synthetic_input(cfg, poses):
   room = synthetic.make_room(int(cfg.synthetic_seed))
   cam = synthetic.default_camera(width=cfg.width, height=cfg.height,
                                  hfov_deg=cfg.synthetic_hfov_deg)
   image, depth = synthetic.render_view(room, cam)
-  truth = {float(a): synthetic.render_view(room, camera_lib.rotate_yaw(cam, a))[0]
-           for a in sorted(set(angles) | {0.0})}
+  truth = {p: synthetic.render_view(room, p.camera(cam))[0] for p in poses}
   # The pipeline works in the input camera's frame: make it the world origin.
   world_cam = camera_lib.make_camera(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                                      width=cam.width, height=cam.height)
   return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth)
 
 
-def load_input(cfg, angles) -> InputView:
-  """Builds I0 from `config.input` (file or the embedded synthetic room)."""
+def _dataset_input(cfg, poses) -> InputView:
+  root = cfg.dataset
+  if not os.path.isdir(root):
+    raise UserError(f"input.dataset {root!r} is not a folder")
+  scenes = replica.scenes(root)
+  if not scenes:
+    raise UserError(f"{root} has no input/{{scene}}_4.jpg images; it is not in the "
+                    "Replica-20 layout (see the README)")
+  scene = str(cfg.scene)
+  if not scene:
+    raise UserError(f"input.dataset needs --config.input.scene=ID; {root} has scenes "
+                    f"{', '.join(scenes)}")
+  paths = replica.paths(root, scene)
+  if not os.path.isfile(paths["input"]):
+    raise UserError(f"scene {scene!r} not found: no {paths['input']}; scenes here: "
+                    f"{', '.join(scenes)}")
+  image = io_lib.load_image(paths["input"])
+  h, w = image.shape[:2]
+  depth_path = cfg.depth or (paths["depth"] if os.path.isfile(paths["depth"]) else "")
+  depth = None
+  if depth_path:
+    depth = validate_depth(io_lib.load_depth(depth_path, png_scale=cfg.depth_png_scale),
+                           (h, w), f"depth {depth_path}")
+  if cfg.fx or cfg.hfov_deg:
+    fx, fy, cx, cy = _intrinsics(cfg, w, h)
+  else:
+    sx, sy = w / replica.SIZE[0], h / replica.SIZE[1]
+    if (w, h) != replica.SIZE:
+      print(f"note: {paths['input']} is {w}x{h}, not {replica.SIZE[0]}x{replica.SIZE[1]}; "
+            "scaling the Replica intrinsics to it")
+    fx, fy, cx, cy = (replica.INTRINSICS[0] * sx, replica.INTRINSICS[1] * sy,
+                      replica.INTRINSICS[2] * sx, replica.INTRINSICS[3] * sy)
+  cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
+  kw = dict(crop_multiple=cfg.crop_multiple, width=cfg.width, height=cfg.height)
+  image_p, depth_p, cam_p = preprocess(image, depth, cam, **kw)
+  truth = {}
+  has_gt = os.path.isdir(os.path.join(root, "gt"))
+  for pose in poses:
+    if pose.backward_m:
+      continue
+    if pose.yaw_deg == 0.0:
+      truth[pose] = image_p
+    elif has_gt and pose.yaw_deg in replica.ANGLES:
+      path = paths["gt"][pose.yaw_deg]
+      if not os.path.isfile(path):
+        raise UserError(f"ground-truth view missing: {path}")
+      gt = io_lib.load_image(path)
+      if gt.shape != image.shape:
+        raise UserError(f"ground-truth view {path} is {gt.shape[1]}x{gt.shape[0]} but the "
+                        f"input is {w}x{h}; they must match")
+      truth[pose] = preprocess(gt, None, cam, **kw)[0]
+  if not has_gt:
+    print(f"note: {root} has no gt/ folder; no PSNR/SSIM against ground truth")
+  return InputView(image_p, depth_p, cam_p, os.path.basename(paths["input"]), truth)
+
+
+def load_input(cfg, poses) -> InputView:
+  """Builds I0 from `config.input`; ground truth (when known) at each `schedule.Pose`."""
   if cfg.dataset:
-    raise UserError("input.dataset (Replica-20 layout) is not supported yet; pass "
-                    "--config.input.image=FILE instead")
+    if cfg.image:
+      raise UserError("give either input.image or input.dataset, not both")
+    return _dataset_input(cfg, poses)
   if not cfg.image:
     if cfg.depth:
       raise UserError("input.depth was given without input.image")
-    return _synthetic_input(cfg, angles)
+    return _synthetic_input(cfg, poses)
   image = io_lib.load_image(cfg.image)
   h, w = image.shape[:2]
   depth = None

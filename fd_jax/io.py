@@ -31,6 +31,7 @@ __all__ = [
     "save_json",
     "save_npz",
     "save_gif",
+    "save_mp4",
     "StagedWorkdir",
     "to_uint8",
 ]
@@ -123,6 +124,32 @@ def save_gif(path: str, frames, *, fps: float = 8.0) -> None:
   with atomic_write(path) as f:
     images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
                    duration=int(1000 / fps), loop=0)
+
+
+def save_mp4(path: str, frames, *, fps: float = 12.0) -> None:
+  """Frames float [H,W,3] in [0,1] as an MPEG-4 (mp4v) video; odd sizes are padded.
+
+  Raises RuntimeError when this OpenCV build cannot encode mp4v.
+  """
+  frames = [to_uint8(f) for f in frames]
+  h, w = frames[0].shape[:2]
+  ph, pw = h + h % 2, w + w % 2
+  directory = os.path.dirname(os.path.abspath(path))
+  fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".mp4")
+  os.close(fd)
+  try:
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (pw, ph))
+    if not writer.isOpened():
+      raise RuntimeError("this OpenCV build cannot write mp4v video")
+    for f in frames:
+      f = np.pad(f, ((0, ph - h), (0, pw - w), (0, 0)), mode="edge")
+      writer.write(np.ascontiguousarray(f[..., ::-1]))  # RGB -> BGR
+    writer.release()
+    os.replace(tmp, path)
+  except BaseException:
+    with contextlib.suppress(FileNotFoundError):
+      os.unlink(tmp)
+    raise
 
 
 class StagedWorkdir:

@@ -38,6 +38,7 @@ class OptimiseSettings:
   width: int
   height: int
   tile_size: int
+  eps2d: float
   tile_capacity: int
   max_intersections: int
   frames_per_iter: int
@@ -68,7 +69,7 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
     out = rasterizer.rasterize(means, quats, scales, opacities, sh, viewmat, K,
                                width=settings.width, height=settings.height,
                                sh_degree=scene.sh_degree, background=background,
-                               tile_size=settings.tile_size,
+                               tile_size=settings.tile_size, eps2d=settings.eps2d,
                                tile_capacity=settings.tile_capacity,
                                max_intersections=settings.max_intersections)
     return out.rgb, out.overflow

@@ -2,7 +2,7 @@
 
 Data flow (host stages at the edges, jitted pure functions in the middle):
   I0 --predictor--> R0 (world = I0's camera frame)
-  for each yaw angle a_i:  render R_{i-1} at g_i -> (I'_i, alpha, depth) -> hole mask
+  for each pose g_i (fd_jax.schedule):  render R_{i-1} at g_i -> (I'_i, alpha, depth) -> hole mask
     -> inpaint (prompt t0) -> I_i -> depth (rendered + completed, aligned)
     -> predictor(I_i) -> keep hole pixels -> to world -> merge -> Adam over all frames.
   Outputs go to a staged workdir (see `fd_jax.io.StagedWorkdir`).
@@ -31,6 +31,7 @@ from fd_jax import optimise
 from fd_jax import ply
 from fd_jax import predictor as predictor_lib
 from fd_jax import rasterizer
+from fd_jax import schedule as schedule_lib
 from fd_jax.errors import UserError
 
 __all__ = ["validate_config", "run", "PREDICTORS"]
@@ -47,18 +48,16 @@ PREDICTORS = {
 
 def validate_config(config) -> None:
   """Checks everything that can be checked before any work or output."""
-  angles = tuple(float(a) for a in config.schedule.angles)
-  if not angles:
-    raise UserError("schedule.angles is empty; give at least one yaw angle, e.g. '(10,-10)'")
-  for a in angles:
-    if not -90.0 < a < 90.0:
-      raise UserError(f"yaw angle {a} is outside (-90, 90) degrees")
+  schedule_lib.poses_from_config(config.schedule)
   for registry, kind, name in (
       (backends.CAPTIONERS, "caption", config.caption.backend),
       (backends.INPAINTERS, "inpaint", config.inpaint.backend),
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (PREDICTORS, "predictor", config.predictor.backend)):
     backends.check_backend_name(registry, kind, name)
+  if config.output.turntable_format not in ("mp4", "gif"):
+    raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
+                    "use mp4 or gif")
   if config.input.width <= 0 or config.input.height <= 0:
     raise UserError(f"working size {config.input.width}x{config.input.height} must be positive")
 
@@ -86,6 +85,7 @@ class _Renderer:
 
   def __init__(self, config):
     self.tile_size = int(config.render.tile_size)
+    self.eps2d = float(config.render.eps2d)
     self.margin = float(config.render.capacity_margin)
     self.background = jnp.asarray(config.render.background, jnp.float32)
     self._jitted = {}
@@ -96,7 +96,8 @@ class _Renderer:
     """Capacity for these cameras; it only grows, so compiled functions are reused."""
     means, quats, scales, opacities, _ = gs.activated(scene)
     caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
-                                     width=c.width, height=c.height, tile_size=self.tile_size)
+                                     width=c.width, height=c.height, tile_size=self.tile_size,
+                                     eps2d=self.eps2d)
             for c in cameras]
     need = rasterizer.Capacity(max(c.max_intersections for c in caps),
                                max(c.tile_capacity for c in caps))
@@ -117,7 +118,7 @@ class _Renderer:
     key = (cam.width, cam.height, cap)
     if key not in self._jitted:
       self._jitted[key] = jax.jit(lambda s, c: rasterizer.render(
-          s, c, background=self.background, tile_size=self.tile_size,
+          s, c, background=self.background, tile_size=self.tile_size, eps2d=self.eps2d,
           tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections))
     out = self._jitted[key](scene, cam)
     return jax.tree_util.tree_map(np.asarray, out)
@@ -131,10 +132,10 @@ def _optimise(config, renderer, scene, frames_list, key, log):
   settings = optimise.OptimiseSettings(
       lrs=(("means", o.lr_means), ("quats", o.lr_quats), ("log_scales", o.lr_log_scales),
            ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
-      width=c0.width, height=c0.height, tile_size=renderer.tile_size,
+      width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
       frames_per_iter=int(o.frames_per_iter), background=tuple(config.render.background))
-  n_slots = len(config.schedule.angles) + 1
+  n_slots = len(schedule_lib.poses_from_config(config.schedule)) + 1
   pad = n_slots - len(frames_list)
   targets = np.stack([t for _, t, _ in frames_list] + [frames_list[0][1]] * pad)
   views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
@@ -153,8 +154,9 @@ def _optimise(config, renderer, scene, frames_list, key, log):
 def run(config, workdir: str) -> dict:
   """Runs the whole job; returns the metrics dict. Raises UserError for bad input."""
   validate_config(config)
-  angles = [float(a) for a in config.schedule.angles]
-  view = inputs.load_input(config.input, angles)
+  poses = schedule_lib.poses_from_config(config.schedule)
+  t = time.perf_counter()
+  view = inputs.load_input(config.input, schedule_lib.evaluation_poses(poses))
   if view.depth is None and config.depth.input_backend == "auto":
     raise UserError("no depth for the input image: pass --config.input.depth=FILE or "
                     "--config.depth.input_backend=constant")
@@ -165,10 +167,11 @@ def run(config, workdir: str) -> dict:
   depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
                                         config.depth.backend, config)
   predict = PREDICTORS[config.predictor.backend](config)
+  input_s = time.perf_counter() - t  # loading, preprocessing, ground-truth views
   stage = io_lib.StagedWorkdir(workdir)
   try:
-    result = _run(config, view, angles, caption_backend, inpainter, depth_backend, predict,
-                  stage)
+    result = _run(config, view, poses, caption_backend, inpainter, depth_backend, predict,
+                  stage, input_s)
     stage.commit()
     return result
   except BaseException:
@@ -176,9 +179,10 @@ def run(config, workdir: str) -> dict:
     raise
 
 
-def _run(config, view, angles, caption_backend, inpainter, depth_backend, predict, stage):
+def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict, stage,
+         input_s):
   log = _Log(stage.file("log.txt"))
-  timing = {}
+  timing = {"input": input_s}
   root = jax.random.PRNGKey(int(config.seed))
   t = time.perf_counter()
   io_lib.save_json(stage.file("config.json"), json.loads(config.to_json_best_effort()))
@@ -198,21 +202,21 @@ def _run(config, view, angles, caption_backend, inpainter, depth_backend, predic
   timing["predict"] = time.perf_counter() - t
   renderer = _Renderer(config)
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
-  # Coverage of the input-only scene R0 at every angle (metrics' "before" and "observed").
+  # Coverage of the input-only scene R0 at every pose (metrics' "before" and "observed").
   initial_observed = {
-      a: np.asarray(masking.coverage_mask(renderer(scene, camera_lib.rotate_yaw(cam0, a)).alpha,
+      p: np.asarray(masking.coverage_mask(renderer(scene, p.camera(cam0)).alpha,
                                           threshold=config.mask.alpha_threshold))
-      for a in sorted(set(angles) | {0.0})}
+      for p in schedule_lib.evaluation_poses(poses)}
   timing.update(render=0.0, inpaint=0.0, depth=0.0, merge=0.0, optimise=0.0)
-  for i, angle in enumerate(angles, start=1):
-    cam = camera_lib.rotate_yaw(cam0, angle)
+  for i, pose in enumerate(poses, start=1):
+    cam = pose.camera(cam0)
     t = time.perf_counter()
     out = renderer(scene, cam)
     observed = masking.coverage_mask(out.alpha, threshold=config.mask.alpha_threshold)
     hole = np.asarray(masking.hole_mask(out.alpha, threshold=config.mask.alpha_threshold,
                                         dilate_px=config.mask.dilate_px))
     timing["render"] += time.perf_counter() - t
-    log(f"step {i}/{len(angles)} yaw {angle:+.0f}: coverage {100 * float(np.mean(observed)):.1f}%")
+    log(f"step {i}/{len(poses)} pose {pose.file_tag}: coverage {100 * float(np.mean(observed)):.1f}%")
 
     t = time.perf_counter()
     seed = int(jax.random.randint(jax.random.fold_in(root, 1000 + i), (), 0, 2**31 - 1))
@@ -237,7 +241,7 @@ def _run(config, view, angles, caption_backend, inpainter, depth_backend, predic
     frames.append((cam, completed, 1.0))
     timing["merge"] += time.perf_counter() - t
     log(f"    merged {int(hole.sum())} new Gaussians -> {gs.num_valid(scene)} total")
-    tag = f"{i:02d}_{int(round(angle)):+03d}"
+    tag = f"{i:02d}_{pose.file_tag}"
     io_lib.save_png(stage.file("steps", f"{tag}_render.png"), out.rgb)
     io_lib.save_png(stage.file("steps", f"{tag}_mask.png"), ~hole)
     io_lib.save_png(stage.file("steps", f"{tag}_inpainted.png"), completed)
@@ -248,7 +252,7 @@ def _run(config, view, angles, caption_backend, inpainter, depth_backend, predic
       timing["optimise"] += time.perf_counter() - t
 
   t = time.perf_counter()
-  result = _write_outputs(config, view, angles, scene, renderer, initial_observed, stage, log)
+  result = _write_outputs(config, view, poses, scene, renderer, initial_observed, stage, log)
   timing["outputs"] = time.perf_counter() - t
   result["timing_s"] = {k: round(v, 2) for k, v in timing.items()}
   result["timing_s"]["total"] = round(sum(timing.values()), 2)
@@ -258,7 +262,7 @@ def _run(config, view, angles, caption_backend, inpainter, depth_backend, predic
   return result
 
 
-def _write_outputs(config, view, angles, scene, renderer, initial_observed, stage, log):
+def _write_outputs(config, view, poses, scene, renderer, initial_observed, stage, log):
   cam0 = view.camera
   final = gs.compact(scene)
   ply.write_ply(stage.file("scene.ply"), final)
@@ -267,38 +271,47 @@ def _write_outputs(config, view, angles, scene, renderer, initial_observed, stag
                                                     "opacity_logits", "sh", "valid")})
   per_angle = {}
   renders = {}
-  for angle in sorted(set(angles) | {0.0}):
-    out = renderer(scene, camera_lib.rotate_yaw(cam0, angle))
-    renders[angle] = out.rgb
-    io_lib.save_png(stage.file("views", f"{int(round(angle)):+03d}.png"), out.rgb)
+  for pose in schedule_lib.evaluation_poses(poses):
+    out = renderer(scene, pose.camera(cam0))
+    renders[pose] = out.rgb
+    io_lib.save_png(stage.file("views", f"{pose.file_tag}.png"), out.rgb)
     observed = np.asarray(masking.coverage_mask(out.alpha,
                                                 threshold=config.mask.alpha_threshold))
-    entry = {"coverage_before": float(np.mean(initial_observed[angle])),
+    entry = {"coverage_before": float(np.mean(initial_observed[pose])),
              "coverage_after": float(np.mean(observed))}
-    truth = view.ground_truth.get(angle)
+    truth = view.ground_truth.get(pose)
     if truth is not None:
-      seen = initial_observed[angle]  # pixels the input-only scene R0 already covered
+      seen = initial_observed[pose]  # pixels the input-only scene R0 already covered
       entry["psnr"] = float(metrics.psnr(out.rgb, truth))
       entry["ssim"] = float(metrics.ssim(out.rgb, truth))
       entry["psnr_observed"] = float(metrics.psnr(out.rgb, truth, seen))
       entry["psnr_hole"] = float(metrics.psnr(out.rgb, truth, ~seen))
-    per_angle[f"{angle:g}"] = entry
-  _contact_sheet(stage, view, angles, renders)
+    per_angle[pose.key] = entry
+  _contact_sheet(stage, view, poses, renders)
   if config.output.turntable:
-    lo, hi = min(angles + [0.0]), max(angles + [0.0])
+    yaws = [p.yaw_deg for p in poses] + [0.0]
+    lo, hi = min(yaws), max(yaws)
     sweep = np.concatenate([np.linspace(lo, hi, config.output.turntable_frames),
                             np.linspace(hi, lo, config.output.turntable_frames)])
-    io_lib.save_gif(stage.file("turntable.gif"),
-                    [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb for a in sweep])
+    frames = [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb for a in sweep]
+    fmt = config.output.turntable_format
+    if fmt == "mp4":
+      try:
+        io_lib.save_mp4(stage.file("turntable.mp4"), frames)
+      except RuntimeError as e:
+        log(f"note: {e}; writing turntable.gif instead")
+        fmt = "gif"
+    if fmt == "gif":
+      io_lib.save_gif(stage.file("turntable.gif"), frames)
   for a, e in per_angle.items():
-    log(f"  yaw {a:>4}: coverage {100 * e['coverage_before']:.1f}% -> "
+    log(f"  pose {a:>6}: coverage {100 * e['coverage_before']:.1f}% -> "
         f"{100 * e['coverage_after']:.1f}%" +
         (f", PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f}" if "psnr" in e else ""))
   return {"angles": per_angle, "num_gaussians": gs.num_valid(scene), "caption_file": "caption.txt"}
 
 
-def _contact_sheet(stage, view, angles, renders):
-  order = sorted(set(angles) | {0.0})
+def _contact_sheet(stage, view, poses, renders):
+  order = schedule_lib.evaluation_poses(poses)
   rows = [np.concatenate([renders[a] for a in order], 1)]
   if view.ground_truth:
     rows.append(np.concatenate([view.ground_truth.get(a, np.zeros_like(renders[a]))

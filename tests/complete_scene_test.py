@@ -25,7 +25,7 @@ def test_smoke_run_writes_every_output(tmp_path):
   proc = run_program(workdir, "--config.schedule.angles=(10,)")
   assert proc.returncode == 0, proc.stderr[-2000:]
   for name in ("config.json", "caption.txt", "scene.ply", "scene.npz", "metrics.json",
-               "log.txt", "contact_sheet.png", "turntable.gif", "views/+00.png",
+               "log.txt", "contact_sheet.png", "turntable.mp4", "views/+00.png",
                "views/+10.png", "steps/01_+10_render.png", "steps/01_+10_mask.png",
                "steps/01_+10_inpainted.png"):
     assert (workdir / name).is_file(), name

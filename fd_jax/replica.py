@@ -1,0 +1,90 @@
+"""The Replica-20 evaluation layout: paths, scene listing, and a synthetic suite in it.
+
+  root/input/{s}_4.jpg                 input view of scene s (1200x680 for Replica)
+  root/gt/{angle}/{s}_{k}.jpg          ground truth at yaw `angle` in -30..30 (no 0),
+                                       k = angle / 10 + 4 (so k = 1..7, 4 = the input)
+  root/input/image_prompt_mapping.json optional {"{s}_4.jpg": caption}
+  root/depth/{s}_4.npy                 optional (an fd_jax extension): metric depth of
+                                       the input view, camera z in metres
+Yaw is about the camera's own y axis, positive toward +x, no translation.
+Replica intrinsics: fx = fy = 600, principal point (599.5, 339.5) in the convention
+with INTEGER pixel centres; fd_jax puts pixel centres at +0.5, so it is (600, 340) here.
+Images of another size get these intrinsics scaled to their size.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from fd_jax import camera as camera_lib
+from fd_jax import io as io_lib
+from fd_jax import synthetic
+
+__all__ = ["SIZE", "INTRINSICS", "ANGLES", "paths", "scenes", "write_synthetic_suite"]
+
+SIZE = (1200, 680)  # width, height
+INTRINSICS = (600.0, 600.0, 599.5 + 0.5, 339.5 + 0.5)  # fx, fy, cx, cy (+0.5 centres)
+ANGLES = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)
+
+
+def paths(root: str, scene: str) -> dict:
+  """{'input', 'gt': {angle: path}, 'captions', 'depth'} of one scene (not checked)."""
+  gt = {a: os.path.join(root, "gt", f"{int(a)}", f"{scene}_{int(a) // 10 + 4}.jpg")
+        for a in ANGLES}
+  return {"input": os.path.join(root, "input", f"{scene}_4.jpg"), "gt": gt,
+          "captions": os.path.join(root, "input", "image_prompt_mapping.json"),
+          "depth": os.path.join(root, "depth", f"{scene}_4.npy")}
+
+
+def scenes(root: str) -> list[str]:
+  """Scene ids of a folder in this layout (from input/{s}_4.jpg), sorted."""
+  folder = os.path.join(root, "input")
+  if not os.path.isdir(folder):
+    return []
+  ids = [n[:-len("_4.jpg")] for n in os.listdir(folder) if n.endswith("_4.jpg")]
+  return sorted(ids, key=lambda s: (len(s), s))
+
+
+def _save_jpeg(path: str, image: np.ndarray) -> None:
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  with io_lib.atomic_write(path) as f:
+    Image.fromarray(io_lib.to_uint8(image)).save(f, format="JPEG", quality=95)
+
+
+def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 680,
+                          supersample: int = 3) -> list[str]:
+  """Writes rooms of `fd_jax.synthetic` (one scene per seed) in this layout.
+
+  Cameras have the Replica field of view (fx = 600 * width / 1200); depth/ holds the
+  exact input depth. Returns the scene ids (str(seed)).
+  """
+  fx = INTRINSICS[0] * width / SIZE[0]
+  hfov = float(np.degrees(2 * np.arctan(width / (2 * fx))))
+  captions_file = paths(root, "")["captions"]
+  captions = {}
+  if os.path.isfile(captions_file):
+    with open(captions_file, encoding="utf-8") as f:
+      captions = json.load(f)
+  ids = []
+  for seed in seeds:
+    s = str(int(seed))
+    room = synthetic.make_room(int(seed))
+    cam = synthetic.default_camera(width=width, height=height, hfov_deg=hfov)
+    p = paths(root, s)
+    image, depth = synthetic.render_view(room, cam, supersample=supersample)
+    _save_jpeg(p["input"], image)
+    os.makedirs(os.path.dirname(p["depth"]), exist_ok=True)
+    with io_lib.atomic_write(p["depth"]) as f:
+      np.save(f, depth)
+    for a, path in p["gt"].items():
+      _save_jpeg(path, synthetic.render_view(room, camera_lib.rotate_yaw(cam, a),
+                                             supersample=supersample)[0])
+    captions[os.path.basename(p["input"])] = f"A synthetic indoor room (seed {s})."
+    ids.append(s)
+  os.makedirs(os.path.join(root, "input"), exist_ok=True)
+  io_lib.save_json(captions_file, captions)
+  return ids
