@@ -60,6 +60,12 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.mask.alpha_threshold = 0.5  # Observed where the rendered alpha exceeds this.
   c.mask.dilate_px = 2  # Grow the hole by this many pixels to avoid seams.
 
+  # Observed pixels of a new view are taken from I0 re-projected through the rendered
+  # depth (bilinear, depth-consistent) instead of the scene's own render; see README.
+  c.reproject = ml_collections.ConfigDict()
+  c.reproject.enabled = True
+  c.reproject.rel_tol = 0.02  # Relative depth agreement needed at all 4 samples.
+
   c.caption = ml_collections.ConfigDict()
   c.caption.backend = "static"
   c.caption.prompt = "an indoor room"
@@ -81,11 +87,14 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.optimise.enabled = True
   c.optimise.iters = 10  # Adam iterations after each merge.
   c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
-  c.optimise.lr_means = 1e-4
+  c.optimise.always_newest = True  # The frame just merged is in every sampled batch.
+  c.optimise.final_iters = 20  # Extra iterations after the last merge (0 = none).
+  c.optimise.final_frames_per_iter = 2  # Frames per final iteration; 0 = all.
+  c.optimise.lr_means = 1e-3
   c.optimise.lr_quats = 1e-3
-  c.optimise.lr_log_scales = 1e-3
+  c.optimise.lr_log_scales = 3e-3
   c.optimise.lr_opacity = 1e-2
-  c.optimise.lr_sh = 2e-3
+  c.optimise.lr_sh = 2e-2
   c.optimise.input_frame_weight = 1.0  # Weight of I0 relative to completed frames.
   c.optimise.log_every = 10
 
@@ -94,7 +103,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   # Low-pass added to every projected covariance (px^2). 3DGS/gsplat use 0.3; 0.1 keeps
   # per-pixel Gaussians sharper (+3 dB on rotated views of the demo, see README).
   c.render.eps2d = 0.1
-  c.render.capacity_margin = 1.3  # Head room when planning rasterizer capacities.
+  c.render.capacity_margin = 1.5  # Head room when planning rasterizer capacities.
   c.render.background = (0.0, 0.0, 0.0)
 
   c.output = ml_collections.ConfigDict()
@@ -106,6 +115,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     c.input.width, c.input.height = 128, 72
     c.schedule.angles = (10.0, -10.0)
     c.optimise.iters = 5
+    c.optimise.final_iters = 5
     c.output.turntable_frames = 6
   elif variant == "paper":
     c.input.width, c.input.height = 576, 320
@@ -113,10 +123,13 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     c.predictor.sh_degree = 1
     c.optimise.iters = 100
     c.optimise.frames_per_iter = 0
+    c.optimise.final_iters = 0
     c.optimise.lr_means = c.optimise.lr_quats = c.optimise.lr_log_scales = 1e-3
     c.optimise.lr_opacity = c.optimise.lr_sh = 1e-3
     c.depth.align = False
     c.mask.dilate_px = 0
+    c.reproject.enabled = False  # the published code supervises with the raw render
+    c.render.eps2d = 0.3  # the 3DGS / gsplat value
   elif variant is not None:
     raise ValueError(f"unknown config variant {variant!r}; use smoke or paper")
   return c

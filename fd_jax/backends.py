@@ -133,7 +133,9 @@ def complete_depth(depth: np.ndarray, known: np.ndarray) -> np.ndarray:
   """Fills unknown pixels by propagation from the known border (inverse-depth inpaint).
 
   Inverse depth is interpolated (planes stay closer to planar under perspective) with
-  OpenCV's Telea inpainting on float32 (no 8-bit quantisation).
+  OpenCV's Navier-Stokes inpainting on float32 (no 8-bit quantisation). Not Telea:
+  its fast-marching update adds a term of unit scale whatever the data range, so on
+  an encoding in [0, 1] it fills noise (errors of 50-95 % on a tilted plane vs 4-8 %).
   """
   known = known & np.isfinite(depth) & (depth > 0)
   if known.all():
@@ -144,7 +146,7 @@ def complete_depth(depth: np.ndarray, known: np.ndarray) -> np.ndarray:
   lo, hi = inv[known].min(), inv[known].max()
   span = max(hi - lo, 1e-6)
   enc = np.where(known, (inv - lo) / span, 0.0).astype(np.float32)
-  filled = cv2.inpaint(enc, (~known).astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+  filled = cv2.inpaint(enc, (~known).astype(np.uint8) * 255, 5, cv2.INPAINT_NS)
   inv_filled = np.where(known, inv, lo + np.clip(filled, 0.0, 1.0) * span)
   return (1.0 / np.maximum(inv_filled, 1e-6)).astype(np.float32)
 

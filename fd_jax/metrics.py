@@ -55,5 +55,18 @@ def ssim_map(a, b, *, k1: float = 0.01, k2: float = 0.03):
                                                        (saa + sbb + c2))
 
 
-def ssim(a, b) -> jax.Array:
-  return jnp.mean(ssim_map(a, b))
+def ssim(a, b, mask=None) -> jax.Array:
+  """Mean SSIM (11x11 Gaussian window, sigma 1.5, the standard constants).
+
+  With `mask [H, W]` bool, the mean is over the windows lying wholly inside the mask
+  (NaN when there is none).
+  """
+  m = ssim_map(a, b)
+  if mask is None:
+    return jnp.mean(m)
+  k = _gaussian_window().shape[0]
+  inside = jnp.asarray(mask, jnp.float32)[..., None]
+  box = jnp.ones((k,), jnp.float32)
+  whole = _filter(inside, box)[..., 0] >= k * k - 0.5  # every pixel of the window in mask
+  count = jnp.sum(whole)
+  return jnp.where(count > 0, jnp.sum(jnp.mean(m, -1) * whole) / jnp.maximum(count, 1), jnp.nan)

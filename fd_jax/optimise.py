@@ -4,7 +4,7 @@
     targets [F, H, W, 3] float32, viewmats [F, 4, 4], weights [F] (0 = unused slot).
   Loss = sum_f w_f * mean |render_f - target_f| / sum_f w_f   (L1 averaged over frames),
   over `frames_per_iter` frames drawn per step with probability proportional to w
-  (all F frames when it is 0). Trainable leaves: means, quats, log_scales,
+  (all F frames when it is 0); the `newest` frame, when set, is always one of them. Trainable leaves: means, quats, log_scales,
   opacity_logits, sh; `valid` is fixed.
 """
 
@@ -29,6 +29,9 @@ class Frames(NamedTuple):
   targets: jax.Array  # [F, H, W, 3]
   viewmats: jax.Array  # [F, 4, 4]
   weights: jax.Array  # [F]
+  # Slot always rendered when sampling (the frame just merged, whose new Gaussians
+  # need fitting most); -1 = none.
+  newest: jax.Array | int = -1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,10 +81,15 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
     scene = dataclasses.replace(scene, **params)
     f = frames.weights.shape[0]
     if settings.frames_per_iter and settings.frames_per_iter < f:
+      newest = jnp.asarray(frames.newest, jnp.int32)
+      p = jnp.where(jnp.arange(f) == newest, 0.0, frames.weights)
+      p = jnp.where(jnp.sum(p) > 0, p, frames.weights)
       idx = jax.random.choice(key, f, (settings.frames_per_iter,), replace=False,
-                              p=frames.weights / jnp.sum(frames.weights))
-      # Drawn with probability ~ w, so each drawn frame counts equally.
-      weights = jnp.ones((settings.frames_per_iter,), jnp.float32)
+                              p=p / jnp.sum(p))
+      idx = jnp.where(newest >= 0, idx.at[0].set(newest), idx)
+      # Drawn with probability ~ w, so each drawn frame counts equally. With fewer
+      # positive frames than draws, the zero-weight slots drawn last count for nothing.
+      weights = (frames.weights[idx] > 0).astype(jnp.float32)
     else:
       idx = jnp.arange(f)
       weights = frames.weights

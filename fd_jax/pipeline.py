@@ -31,6 +31,7 @@ from fd_jax import optimise
 from fd_jax import ply
 from fd_jax import predictor as predictor_lib
 from fd_jax import rasterizer
+from fd_jax import reproject
 from fd_jax import schedule as schedule_lib
 from fd_jax.errors import UserError
 
@@ -124,7 +125,8 @@ class _Renderer:
     return jax.tree_util.tree_map(np.asarray, out)
 
 
-def _optimise(config, renderer, scene, frames_list, key, log):
+def _optimise(config, renderer, scene, frames_list, key, log, iters, *, newest=-1,
+              frames_per_iter=None):
   cams = [c for c, _, _ in frames_list]
   cap = renderer.capacity(scene, cams)
   c0 = cams[0]
@@ -134,19 +136,20 @@ def _optimise(config, renderer, scene, frames_list, key, log):
            ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
       width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
-      frames_per_iter=int(o.frames_per_iter), background=tuple(config.render.background))
+      frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter), background=tuple(config.render.background))
   n_slots = len(schedule_lib.poses_from_config(config.schedule)) + 1
   pad = n_slots - len(frames_list)
   targets = np.stack([t for _, t, _ in frames_list] + [frames_list[0][1]] * pad)
   views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
   weights = np.array([w for _, _, w in frames_list] + [0.0] * pad, np.float32)
-  frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights))
+  frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights),
+                           jnp.int32(newest))
   optimiser, step = renderer.optimise_step(settings, c0.K)
   opt_state = optimiser.init(optimise.trainable(scene))
-  for it in range(int(o.iters)):
+  for it in range(iters):
     scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))
-    if (it + 1) % int(o.log_every) == 0 or it + 1 == int(o.iters):
-      log(f"    optimise {it + 1}/{o.iters}: L1 {float(aux['loss']):.4f}"
+    if (it + 1) % int(o.log_every) == 0 or it + 1 == iters:
+      log(f"    optimise {it + 1}/{iters}: L1 {float(aux['loss']):.4f}"
           + (f"  (overflow {int(aux['overflow'])})" if int(aux["overflow"]) else ""))
   return scene
 
@@ -198,7 +201,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
     depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
   cam0 = view.camera
   scene = merge.to_world(predict(view.image, depth0, cam0), cam0)
-  scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene)))
+  per_pixel = scene.capacity // (cam0.width * cam0.height)  # Gaussians per pixel
   timing["predict"] = time.perf_counter() - t
   renderer = _Renderer(config)
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
@@ -207,6 +210,10 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
       p: np.asarray(masking.coverage_mask(renderer(scene, p.camera(cam0)).alpha,
                                           threshold=config.mask.alpha_threshold))
       for p in schedule_lib.evaluation_poses(poses)}
+  # Reserve room for every Gaussian the schedule can add (at most R0's hole at each
+  # pose), so the jitted renderers and the optimiser step compile about once.
+  bound = gs.num_valid(scene) + per_pixel * sum(int((~initial_observed[p]).sum()) for p in poses)
+  scene = gs.compact(scene, capacity=merge.capacity_for(bound))
   timing.update(render=0.0, inpaint=0.0, depth=0.0, merge=0.0, optimise=0.0)
   for i, pose in enumerate(poses, start=1):
     cam = pose.camera(cam0)
@@ -215,12 +222,22 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
     observed = masking.coverage_mask(out.alpha, threshold=config.mask.alpha_threshold)
     hole = np.asarray(masking.hole_mask(out.alpha, threshold=config.mask.alpha_threshold,
                                         dilate_px=config.mask.dilate_px))
-    timing["render"] += time.perf_counter() - t
     log(f"step {i}/{len(poses)} pose {pose.file_tag}: coverage {100 * float(np.mean(observed)):.1f}%")
+
+    base, ok = out.rgb, None
+    if config.reproject.enabled:  # observed pixels from I0 itself where it saw them
+      guide, ok = reproject.backward_warp(view.image, depth0, cam0, out.depth, cam,
+                                          rel_tol=config.reproject.rel_tol)
+      guide, ok = np.asarray(guide), np.asarray(ok) & np.asarray(observed)
+      base = np.where(ok[..., None], guide, out.rgb).astype(np.float32)
+      log(f"    re-projected I0 into {100 * float(np.mean(ok)):.1f}% of the view")
+    timing["render"] += time.perf_counter() - t
 
     t = time.perf_counter()
     seed = int(jax.random.randint(jax.random.fold_in(root, 1000 + i), (), 0, 2**31 - 1))
-    completed = inpainter(out.rgb, hole, prompt=prompt, seed=seed)
+    completed = inpainter(base, hole, prompt=prompt, seed=seed)
+    if ok is not None:  # the dilated seam band keeps what I0 saw there
+      completed = np.where(ok[..., None], guide, completed).astype(np.float32)
     timing["inpaint"] += time.perf_counter() - t
 
     t = time.perf_counter()
@@ -248,8 +265,18 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
 
     if config.optimise.enabled and config.optimise.iters > 0:
       t = time.perf_counter()
-      scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, i), log)
+      newest = len(frames) - 1 if config.optimise.always_newest else -1
+      scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, i), log,
+                        int(config.optimise.iters), newest=newest)
       timing["optimise"] += time.perf_counter() - t
+
+  if config.optimise.enabled and config.optimise.final_iters > 0:
+    t = time.perf_counter()
+    log(f"final optimisation over all {len(frames)} frames")
+    scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, 999), log,
+                      int(config.optimise.final_iters),
+                      frames_per_iter=int(config.optimise.final_frames_per_iter))
+    timing["optimise"] += time.perf_counter() - t
 
   t = time.perf_counter()
   result = _write_outputs(config, view, poses, scene, renderer, initial_observed, stage, log)

@@ -14,6 +14,7 @@ Images of another size get these intrinsics scaled to their size.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -59,11 +60,13 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
                           supersample: int = 3) -> list[str]:
   """Writes rooms of `fd_jax.synthetic` (one scene per seed) in this layout.
 
-  Cameras have the Replica field of view (fx = 600 * width / 1200); depth/ holds the
-  exact input depth. Returns the scene ids (str(seed)).
+  Cameras have the Replica intrinsics scaled per axis to width x height (what the
+  reader assumes); depth/ holds the exact input depth. Returns the scene ids (str(seed)).
   """
-  fx = INTRINSICS[0] * width / SIZE[0]
-  hfov = float(np.degrees(2 * np.arctan(width / (2 * fx))))
+  sx, sy = width / SIZE[0], height / SIZE[1]
+  # The reader scales the Replica intrinsics per axis; render with exactly those.
+  intrinsics = dict(fx=INTRINSICS[0] * sx, fy=INTRINSICS[1] * sy, cx=INTRINSICS[2] * sx,
+                    cy=INTRINSICS[3] * sy)
   captions_file = paths(root, "")["captions"]
   captions = {}
   if os.path.isfile(captions_file):
@@ -73,7 +76,8 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
   for seed in seeds:
     s = str(int(seed))
     room = synthetic.make_room(int(seed))
-    cam = synthetic.default_camera(width=width, height=height, hfov_deg=hfov)
+    cam = dataclasses.replace(synthetic.default_camera(width=width, height=height),
+                              **{k: np.float32(v) for k, v in intrinsics.items()})
     p = paths(root, s)
     image, depth = synthetic.render_view(room, cam, supersample=supersample)
     _save_jpeg(p["input"], image)

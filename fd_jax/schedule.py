@@ -46,8 +46,12 @@ class Pose:
 
   @property
   def file_tag(self) -> str:
-    """File-name tag: '+10', '-30', '+00', or the backward key."""
-    return self.key if self.backward_m else f"{int(round(self.yaw_deg)):+03d}"
+    """File-name tag: '+10', '-30', '+00', '+2.5', or the backward key."""
+    if self.backward_m:
+      return self.key
+    if float(self.yaw_deg).is_integer():
+      return f"{int(self.yaw_deg):+03d}"
+    return f"{self.yaw_deg:+g}"
 
   def camera(self, cam0: camera_lib.Camera) -> camera_lib.Camera:
     cam = camera_lib.rotate_yaw(cam0, self.yaw_deg)

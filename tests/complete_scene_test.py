@@ -44,9 +44,30 @@ def _image(tmp_path, name="img.png", size=(64, 48)):
   return path
 
 
+@pytest.mark.slow
+def test_replica_layout_run_with_a_backward_pose(tmp_path):
+  from fd_jax import replica  # pylint: disable=g-import-not-at-top
+  data = tmp_path / "replica"
+  replica.write_synthetic_suite(str(data), [2], width=192, height=108, supersample=1)
+  workdir = tmp_path / "run"
+  proc = run_program(workdir, f"--config.input.dataset={data}", "--config.input.scene=2",
+                     "--config.caption.backend=mapping", "--config.schedule.angles=(-10,)",
+                     "--config.schedule.backward=0.2")
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  metrics = json.loads((workdir / "metrics.json").read_text())
+  assert set(metrics["angles"]) == {"-10", "0", "back0.2"}
+  assert np.isfinite(metrics["angles"]["-10"]["psnr"])  # ground truth from gt/-10/2_3.jpg
+  assert "psnr" not in metrics["angles"]["back0.2"]  # the layout has no backward views
+  assert metrics["angles"]["back0.2"]["coverage_after"] == pytest.approx(1.0)
+  assert (workdir / "caption.txt").read_text().strip() == "A synthetic indoor room (seed 2)."
+  for name in ("views/back0.2.png", "steps/02_back0.2_inpainted.png", "views/-10.png"):
+    assert (workdir / name).is_file(), name
+
+
 @pytest.mark.parametrize("case", [
     "missing_image", "not_an_image", "depth_wrong_shape", "depth_nan", "bad_intrinsics",
     "angle_out_of_range", "empty_schedule", "unknown_backend", "unwritable_workdir",
+    "unknown_preset", "zero_depth", "dataset_missing_gt",
 ])
 def test_bad_input_is_one_line_error_exit_2_no_outputs(tmp_path, case):
   img = _image(tmp_path)
@@ -77,6 +98,17 @@ def test_bad_input_is_one_line_error_exit_2_no_outputs(tmp_path, case):
   elif case == "unwritable_workdir":
     (tmp_path / "file").write_text("x")
     workdir = tmp_path / "file" / "out"
+  elif case == "unknown_preset":
+    args.append("--config.schedule.preset=sideways")
+  elif case == "zero_depth":
+    np.save(depth, np.zeros((48, 64), np.float32))
+  elif case == "dataset_missing_gt":
+    data = tmp_path / "ds"
+    for sub, name in (("input", "5_4.jpg"), ("gt/10", "5_5.jpg")):
+      os.makedirs(data / sub)
+      Image.fromarray(np.zeros((68, 120, 3), np.uint8)).save(data / sub / name)
+    args = [f"--config.input.dataset={data}", "--config.input.scene=5",
+            "--config.depth.input_backend=constant", "--config.schedule.angles=(10,-10)"]
   proc = run_program(workdir, *args)
   assert proc.returncode == 2, (proc.stdout[-500:], proc.stderr[-1500:])
   lines = [l for l in proc.stderr.strip().splitlines() if l.startswith("error:")]

@@ -1,0 +1,375 @@
+"""Tests for fd_jax.inputs (preprocessing, intrinsics, load_input) and the Replica-20 reader."""
+
+import dataclasses
+import math
+import os
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from PIL import Image
+
+from configs import default
+from fd_jax import camera, inputs, replica, schedule, synthetic
+from fd_jax.errors import UserError
+
+SUITE_W, SUITE_H = 160, 96
+
+
+def _project(cam, points):
+  """Continuous pixel coordinates [N, 2] of camera-space points (float64)."""
+  fx, fy, cx, cy = (float(getattr(cam, k)) for k in ("fx", "fy", "cx", "cy"))
+  return np.stack([fx * points[:, 0] / points[:, 2] + cx,
+                   fy * points[:, 1] / points[:, 2] + cy], -1)
+
+
+def _points(n=40, seed=0):
+  rng = np.random.default_rng(seed)
+  z = rng.uniform(1.0, 6.0, n)
+  return np.stack([rng.uniform(-0.6, 0.6, n) * z, rng.uniform(-0.4, 0.4, n) * z, z], -1)
+
+
+def _blob(h, w, u0, v0, sigma):
+  """A Gaussian spot centred at continuous (u0, v0); pixel (u, v) has centre (u+.5, v+.5)."""
+  v, u = np.mgrid[0:h, 0:w] + 0.5
+  g = np.exp(-((u - u0) ** 2 + (v - v0) ** 2) / (2 * sigma**2)).astype(np.float32)
+  return np.repeat(g[..., None], 3, -1)
+
+
+def _centroid(image):
+  g = image[..., 0].astype(np.float64)
+  v, u = np.mgrid[0:g.shape[0], 0:g.shape[1]] + 0.5
+  return np.array([np.sum(g * u), np.sum(g * v)]) / np.sum(g)
+
+
+def _block_mean(image, k):
+  h, w = image.shape[:2]
+  return image.reshape(h // k, k, w // k, k, *image.shape[2:]).mean(axis=(1, 3))
+
+
+# --- preprocess -----------------------------------------------------------------------
+
+H0, W0 = 130, 200  # Crops to 128 x 192 at multiples of 64: top 1, left 4.
+CAM0 = dict(fx=120.0, fy=110.0, cx=97.3, cy=61.8, width=W0, height=H0)
+
+
+@pytest.mark.parametrize("width, height", [(80, 48), (96, 64), (192, 128), (300, 160)])
+def test_preprocess_intrinsics_follow_the_crop_and_resize(width, height):
+  cam = camera.make_camera(**CAM0)
+  image = np.zeros((H0, W0, 3), np.float32)
+  img, depth, cam_p = inputs.preprocess(image, None, cam, crop_multiple=64, width=width,
+                                        height=height)
+  assert img.shape == (height, width, 3) and depth is None
+  assert (cam_p.width, cam_p.height) == (width, height)
+  pts = _points()
+  u0 = _project(cam, pts)
+  want = np.stack([(u0[:, 0] - 4) * width / 192, (u0[:, 1] - 1) * height / 128], -1)
+  np.testing.assert_allclose(_project(cam_p, pts), want, rtol=1e-5, atol=1e-3)
+
+
+@pytest.mark.parametrize("width, height", [(80, 48), (96, 64), (300, 160)])
+def test_preprocess_image_content_moves_with_the_intrinsics(width, height):
+  """A spot's centroid lands where the processed camera says its pixel went."""
+  u0, v0 = 101.3, 70.6
+  image = _blob(H0, W0, u0, v0, sigma=6.0)
+  img, _, _ = inputs.preprocess(image, None, camera.make_camera(**CAM0), crop_multiple=64,
+                                width=width, height=height)
+  want = np.array([(u0 - 4) * width / 192, (v0 - 1) * height / 128])
+  np.testing.assert_allclose(_centroid(img), want, atol=0.05)
+
+
+def test_preprocess_exact_crop_and_block_average():
+  rng = np.random.default_rng(1)
+  image = rng.uniform(size=(H0, W0, 3)).astype(np.float32)
+  depth = rng.uniform(1.0, 5.0, (H0, W0)).astype(np.float32)
+  cam = camera.make_camera(**CAM0)
+  img, dep, _ = inputs.preprocess(image, depth, cam, crop_multiple=64, width=192, height=128)
+  np.testing.assert_array_equal(img, image[1:129, 4:196])  # No resize: the centre crop.
+  np.testing.assert_array_equal(dep, depth[1:129, 4:196])
+  img, dep, _ = inputs.preprocess(image, depth, cam, crop_multiple=64, width=96, height=64)
+  np.testing.assert_allclose(img, _block_mean(image[1:129, 4:196], 2), atol=1e-6)
+  # Depth is resized by nearest neighbour: every value comes from its 2 x 2 block.
+  blocks = depth[1:129, 4:196].reshape(64, 2, 96, 2).transpose(0, 2, 1, 3).reshape(64, 96, 4)
+  assert dep.shape == (64, 96)
+  assert np.all(np.any(blocks == dep[..., None], axis=-1))
+
+
+def test_preprocess_small_side_is_not_cropped_and_values_are_clipped():
+  image = np.full((40, 150, 3), 1.5, np.float32)  # 40 < 64: that side stays whole.
+  cam = camera.make_camera(fx=50.0, fy=50.0, cx=75.0, cy=20.0, width=150, height=40)
+  img, _, cam_p = inputs.preprocess(image, None, cam, crop_multiple=64, width=128, height=40)
+  assert img.shape == (40, 128, 3)
+  assert float(cam_p.cx) == pytest.approx(75.0 - 11) and float(cam_p.cy) == pytest.approx(20.0)
+  np.testing.assert_array_equal(img, 1.0)
+  assert img.dtype == np.float32
+
+
+# --- validate_depth -------------------------------------------------------------------
+
+
+def test_validate_depth():
+  good = np.full((4, 5), 2.0, np.float64)
+  out = inputs.validate_depth(good, (4, 5), "depth d.npy")
+  assert out.dtype == np.float32
+  np.testing.assert_array_equal(out, good)
+  with pytest.raises(UserError, match=r"depth d.npy has shape \(4, 5\) but the image is \(5, 4\)"):
+    inputs.validate_depth(good, (5, 4), "depth d.npy")
+  for bad in (np.nan, np.inf, -np.inf, 0.0, -1.0):
+    d = good.copy()
+    d[1, 2] = bad
+    d[3, 4] = bad
+    with pytest.raises(UserError, match="has 2 NaN, infinite, zero or negative"):
+      inputs.validate_depth(d, (4, 5), "depth")
+
+
+# --- load_input: an image file --------------------------------------------------------
+
+
+@pytest.fixture()
+def image_files(tmp_path):
+  """A 200 x 130 RGB PNG and a matching .npy depth."""
+  rng = np.random.default_rng(2)
+  rgb = rng.integers(0, 256, (H0, W0, 3), dtype=np.uint8)
+  depth = rng.uniform(1.0, 5.0, (H0, W0)).astype(np.float32)
+  image_path, depth_path = str(tmp_path / "room.png"), str(tmp_path / "room.npy")
+  Image.fromarray(rgb).save(image_path)
+  np.save(depth_path, depth)
+  return image_path, depth_path, rgb, depth
+
+
+def _image_config(image_path, depth_path="", **intrinsics):
+  c = default.get_config()
+  c.input.image, c.input.depth = image_path, depth_path
+  c.input.crop_multiple, c.input.width, c.input.height = 64, 96, 64
+  for k, v in intrinsics.items():
+    setattr(c.input, k, v)
+  return c
+
+
+def test_load_input_image_depth_and_intrinsics(image_files):
+  image_path, depth_path, rgb, depth = image_files
+  c = _image_config(image_path, depth_path, fx=120.0, fy=110.0, cx=97.3, cy=61.8)
+  view = inputs.load_input(c.input, [schedule.Pose(0.0), schedule.Pose(10.0)])
+  np.testing.assert_allclose(view.image, _block_mean(rgb[1:129, 4:196] / 255.0, 2), atol=1e-6)
+  assert view.depth.shape == (64, 96) and view.depth.dtype == np.float32
+  assert np.all(np.isin(view.depth, depth[1:129, 4:196]))
+  cam = view.camera
+  assert (cam.width, cam.height) == (96, 64)
+  np.testing.assert_allclose([float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)],
+                             [60.0, 55.0, (97.3 - 4) / 2, (61.8 - 1) / 2], rtol=1e-6)
+  np.testing.assert_array_equal(np.asarray(cam.viewmat), np.eye(4))
+  assert view.name == image_path and view.ground_truth == {}
+
+
+def test_load_input_hfov_and_default_intrinsics(image_files, capsys):
+  image_path = image_files[0]
+  view = inputs.load_input(_image_config(image_path, hfov_deg=90.0).input, [])
+  # fx from the ORIGINAL width (200 px at 90 degrees: 100 px), then halved by the resize.
+  assert float(view.camera.fx) == pytest.approx(50.0, rel=1e-6)
+  assert float(view.camera.fy) == pytest.approx(50.0, rel=1e-6)
+  assert float(view.camera.cx) == pytest.approx((100.0 - 4) / 2, rel=1e-6)
+  assert float(view.camera.cy) == pytest.approx((65.0 - 1) / 2, rel=1e-6)
+  assert view.depth is None
+  view = inputs.load_input(_image_config(image_path).input, [])
+  assert "60 degree" in capsys.readouterr().out
+  assert float(view.camera.fx) == pytest.approx(0.5 * 100.0 / math.tan(math.radians(30)),
+                                                rel=1e-6)
+
+
+@pytest.mark.parametrize("intrinsics, match", [
+    (dict(fx=120.0, hfov_deg=60.0), "either input.fx/fy or input.hfov_deg"),
+    (dict(fx=120.0, cx=250.0), "principal point inside"),
+    (dict(fx=120.0, cy=131.0), "principal point inside"),
+    (dict(fx=-120.0), "need fx, fy > 0"),
+    (dict(fx=120.0, fy=-1.0), "need fx, fy > 0"),
+    (dict(fx=5.0), "over 170 degrees"),
+    (dict(hfov_deg=200.0), "horizontal FOV"),
+])
+def test_load_input_intrinsics_errors(image_files, intrinsics, match):
+  with pytest.raises(ValueError, match=match):
+    inputs.load_input(_image_config(image_files[0], **intrinsics).input, [])
+
+
+def test_load_input_image_errors(image_files, tmp_path):
+  image_path, depth_path, _, _ = image_files
+  bad_depth = str(tmp_path / "small.npy")
+  np.save(bad_depth, np.ones((10, 10), np.float32))
+  with pytest.raises(UserError, match="must match"):
+    inputs.load_input(_image_config(image_path, bad_depth, fx=100.0).input, [])
+  zero_depth = str(tmp_path / "zero.npy")
+  np.save(zero_depth, np.zeros((H0, W0), np.float32))
+  with pytest.raises(UserError, match="zero or negative"):
+    inputs.load_input(_image_config(image_path, zero_depth, fx=100.0).input, [])
+  with pytest.raises(UserError, match="without input.image"):
+    inputs.load_input(_image_config("", depth_path).input, [])
+  with pytest.raises(UserError, match="not found"):
+    inputs.load_input(_image_config(str(tmp_path / "missing.png")).input, [])
+
+
+# --- the Replica-20 reader ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+  root = str(tmp_path_factory.mktemp("replica20"))
+  ids = replica.write_synthetic_suite(root, [0], width=SUITE_W, height=SUITE_H, supersample=1)
+  assert ids == ["0"]
+  return root
+
+
+@pytest.fixture()
+def suite_copy(suite, tmp_path):
+  root = str(tmp_path / "copy")
+  shutil.copytree(suite, root)
+  return root
+
+
+def _dataset_config(root, scene="0", preset="ascending", backward=0.2):
+  c = default.get_config()
+  c.input.dataset, c.input.scene = root, scene
+  # 160 x 96 crops to 128 x 64 (left 16, top 16); halve it.
+  c.input.crop_multiple, c.input.width, c.input.height = 64, 64, 32
+  c.schedule.preset, c.schedule.backward = preset, backward
+  return c
+
+
+def _load(c):
+  poses = schedule.evaluation_poses(schedule.poses_from_config(c.schedule))
+  return inputs.load_input(c.input, poses), poses
+
+
+def _read_rgb(path):
+  """RGB in [0, 1] through cv2's decoder (JPEG decoders may differ by a level)."""
+  return cv2.imread(path, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
+
+
+def test_replica_layout_of_the_synthetic_suite(suite):
+  assert replica.scenes(suite) == ["0"]
+  p = replica.paths(suite, "0")
+  assert os.path.isfile(p["input"]) and os.path.isfile(p["depth"])
+  assert sorted(p["gt"]) == sorted(replica.ANGLES)
+  for a, path in p["gt"].items():
+    assert path.endswith(os.path.join("gt", f"{int(a)}", f"0_{int(a) // 10 + 4}.jpg"))
+    assert Image.open(path).size == (SUITE_W, SUITE_H)
+  assert replica.scenes(os.path.dirname(suite)) == []
+
+
+def test_load_replica_scene_with_ground_truth(suite):
+  c = _dataset_config(suite)
+  view, poses = _load(c)
+  p = replica.paths(suite, "0")
+  np.testing.assert_allclose(view.image, _block_mean(_read_rgb(p["input"])[16:80, 16:144], 2),
+                             atol=1e-5)
+  assert view.name == "0_4.jpg"
+  # Ground truth at the input and every Replica angle, none for the backward pose.
+  assert set(view.ground_truth) == {schedule.Pose(a) for a in (0.0,) + replica.ANGLES}
+  assert schedule.Pose(0.0, 0.2) in poses
+  np.testing.assert_array_equal(view.ground_truth[schedule.Pose(0.0)], view.image)
+  for a in replica.ANGLES:
+    gt = view.ground_truth[schedule.Pose(a)]
+    assert gt.shape == view.image.shape == (32, 64, 3)
+    want = _block_mean(_read_rgb(p["gt"][a])[16:80, 16:144], 2)
+    np.testing.assert_allclose(gt, want, atol=1e-5)
+    assert np.abs(gt - view.image).mean() > 0.01  # A different view, not the input.
+  # The suite's exact depth, resized by nearest neighbour.
+  depth = np.load(p["depth"])
+  assert view.depth.shape == (32, 64)
+  assert np.all(np.isin(view.depth, depth[16:80, 16:144]))
+
+
+def test_load_replica_scene_scales_the_replica_intrinsics(suite, capsys):
+  view, _ = _load(_dataset_config(suite))
+  assert "scaling the Replica intrinsics" in capsys.readouterr().out
+  sx, sy = SUITE_W / 1200, SUITE_H / 680
+  want = [600 * sx / 2, 600 * sy / 2, (600 * sx - 16) / 2, (340 * sy - 16) / 2]
+  cam = view.camera
+  np.testing.assert_allclose([float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)],
+                             want, rtol=1e-6)
+  assert (cam.width, cam.height) == (64, 32)
+
+
+def test_load_replica_scene_with_given_intrinsics(suite):
+  c = _dataset_config(suite)
+  c.input.fx = 80.0
+  view, _ = _load(c)
+  np.testing.assert_allclose([float(view.camera.fx), float(view.camera.fy)], [40.0, 40.0],
+                             rtol=1e-6)
+
+
+def test_replica_reader_recovers_the_synthetic_suite_camera(suite):
+  # The suite renders with the Replica intrinsics scaled per axis to its size; the
+  # reader must read back exactly those (then halved by the 64x32 working size).
+  view, _ = _load(_dataset_config(suite))
+  assert float(view.camera.fx) == pytest.approx(600 * SUITE_W / 1200 / 2, rel=1e-4)
+  assert float(view.camera.fy) == pytest.approx(600 * SUITE_H / 680 / 2, rel=1e-4)
+  # And the depth the suite stored is the z of that camera: a ray through the image
+  # centre of the suite camera hits the stored depth (the reader's view agrees).
+  cam = dataclasses.replace(
+      synthetic.default_camera(width=SUITE_W, height=SUITE_H),
+      fx=np.float32(600 * SUITE_W / 1200), fy=np.float32(600 * SUITE_H / 680),
+      cx=np.float32(600 * SUITE_W / 1200), cy=np.float32(340 * SUITE_H / 680))
+  _, depth = synthetic.render_view(synthetic.make_room(0), cam, supersample=1)
+  stored = np.load(os.path.join(suite, "depth", "0_4.npy"))
+  np.testing.assert_allclose(stored, depth, rtol=1e-5)
+
+
+def test_load_replica_scene_only_has_ground_truth_at_replica_angles(suite):
+  c = _dataset_config(suite, preset="", backward=0.0)
+  c.schedule.angles = (5.0, -10.0)
+  view, _ = _load(c)
+  assert set(view.ground_truth) == {schedule.Pose(0.0), schedule.Pose(-10.0)}
+
+
+def test_replica_scene_errors(suite):
+  with pytest.raises(UserError, match="needs --config.input.scene=ID.* has scenes 0"):
+    _load(_dataset_config(suite, scene=""))
+  with pytest.raises(UserError, match="scene '7' not found.*scenes here: 0"):
+    _load(_dataset_config(suite, scene="7"))
+  c = _dataset_config(suite)
+  c.input.image = replica.paths(suite, "0")["input"]
+  with pytest.raises(UserError, match="either input.image or input.dataset"):
+    _load(c)
+
+
+def test_replica_dataset_must_be_a_folder_in_the_layout(suite, tmp_path):
+  with pytest.raises(UserError, match="is not a folder"):
+    _load(_dataset_config(str(tmp_path / "missing")))
+  with pytest.raises(UserError, match="is not a folder"):
+    _load(_dataset_config(replica.paths(suite, "0")["input"]))
+  with pytest.raises(UserError, match="not in the Replica-20 layout"):
+    _load(_dataset_config(str(tmp_path)))
+
+
+def test_replica_missing_ground_truth_file(suite_copy):
+  os.remove(replica.paths(suite_copy, "0")["gt"][20.0])
+  with pytest.raises(UserError, match=r"ground-truth view missing: .*0_6\.jpg"):
+    _load(_dataset_config(suite_copy))
+  # Not asked for: no error.
+  c = _dataset_config(suite_copy, preset="published_script")
+  view, _ = _load(c)
+  assert set(view.ground_truth) == {schedule.Pose(a) for a in (-10.0, 0.0, 10.0)}
+
+
+def test_replica_ground_truth_of_the_wrong_size(suite_copy):
+  path = replica.paths(suite_copy, "0")["gt"][-30.0]
+  Image.fromarray(np.zeros((SUITE_H // 2, SUITE_W // 2, 3), np.uint8)).save(path, format="JPEG")
+  with pytest.raises(UserError, match=r"is 80x48 but the input is 160x96"):
+    _load(_dataset_config(suite_copy))
+
+
+def test_replica_without_gt_folder(suite_copy, capsys):
+  shutil.rmtree(os.path.join(suite_copy, "gt"))
+  view, _ = _load(_dataset_config(suite_copy))
+  assert set(view.ground_truth) == {schedule.Pose(0.0)}
+  assert "no gt/ folder" in capsys.readouterr().out
+
+
+def test_replica_depth_of_the_wrong_size(suite_copy):
+  np.save(replica.paths(suite_copy, "0")["depth"], np.ones((10, 10), np.float32))
+  with pytest.raises(UserError, match="must match"):
+    _load(_dataset_config(suite_copy))
+  os.remove(replica.paths(suite_copy, "0")["depth"])
+  view, _ = _load(_dataset_config(suite_copy))  # The depth file is optional.
+  assert view.depth is None
+

@@ -1,0 +1,50 @@
+"""Real data: the left Middlebury 'motorcycle' view splatted at the right camera."""
+
+import functools
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+
+from configs import default
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@functools.lru_cache(maxsize=None)  # absl flags can be defined only once
+def _program():
+  spec = importlib.util.spec_from_file_location(
+      "motorcycle_stereo", os.path.join(ROOT, "experiments", "motorcycle_stereo.py"))
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+@pytest.fixture(scope="module")
+def result():
+  pytest.importorskip("skimage", reason="needs scikit-image (the `test` extra)")
+  return _program().evaluate(default.get_config(), scale=0.25)
+
+
+def test_splatting_with_true_depth_predicts_the_real_right_view(result):
+  metrics, _ = result
+  assert metrics["covered_fraction"] > 0.6
+  # The un-warped left image is ~13 dB from the right one; splatting with the true
+  # depth at the true pose must bring it much closer (about 25 dB measured).
+  assert metrics["psnr"] > metrics["psnr_unwarped"] + 6.0
+  assert metrics["ssim"] > metrics["ssim_unwarped"] + 0.2
+
+
+def test_pair_geometry_matches_the_calibration():
+  program = _program()
+  _, _, depth, left_cam, right_cam = program.load_pair(0.25)
+  # The right camera sits B to the right of the left one, principal point doffs later.
+  np.testing.assert_allclose(np.asarray(right_cam.camera_center), [program.BASELINE_M, 0, 0],
+                             atol=1e-6)
+  np.testing.assert_allclose(np.asarray(left_cam.camera_center), 0.0, atol=1e-7)
+  np.testing.assert_allclose(float(right_cam.cx - left_cam.cx),
+                             program.DOFFS * right_cam.width / 741, rtol=1e-5)
+  finite = np.isfinite(depth)
+  assert finite.mean() > 0.85  # invalid disparities (inf) are a few percent
+  assert np.all(depth[finite] > 1.0) and np.all(depth[finite] < 20.0)  # metres

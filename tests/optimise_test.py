@@ -1,0 +1,304 @@
+"""Tests for fd_jax.optimise: the jitted Adam step over every Gaussian against all frames."""
+
+import dataclasses
+import itertools
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fd_jax import camera, gaussians as gs, optimise, rasterizer
+import reference_rasterizer as ref
+
+W, H = 32, 24
+N_VALID, N_INVALID = 96, 16
+BACKGROUND = (0.1, 0.2, 0.3)
+# Distinct learning rates per leaf (quats frozen), so a mix-up between leaves shows.
+LRS = (("means", 1e-3), ("quats", 0.0), ("log_scales", 1e-2), ("opacity_logits", 2e-2),
+       ("sh", 5e-2))
+
+pytestmark = pytest.mark.filterwarnings("ignore:Some donated buffers were not usable")
+
+
+def _copy(tree):
+  """A fresh copy: the step donates its scene and optimiser state."""
+  return jax.tree_util.tree_map(jnp.array, tree)
+
+
+def _scene(seed=0):
+  """N_VALID Gaussians in front of the camera, then N_INVALID bright invalid slots."""
+  rng = np.random.default_rng(seed)
+  n = N_VALID + N_INVALID
+  z = rng.uniform(2.0, 4.0, n)
+  means = np.stack([rng.uniform(-0.6, 0.6, n) * z, rng.uniform(-0.45, 0.45, n) * z, z], -1)
+  scales = rng.uniform(0.05, 0.2, (n, 3))
+  scales[N_VALID:] = 0.5  # Large and opaque: they would cover the image if rendered.
+  opacities = rng.uniform(0.4, 0.9, n)
+  opacities[N_VALID:] = 0.95
+  colors = rng.uniform(size=(n, 3))
+  colors[N_VALID:] = 1.0
+  valid = np.arange(n) < N_VALID
+  return gs.make_scene(means=means, quats=rng.normal(size=(n, 4)), scales=scales,
+                       opacities=opacities, colors=colors, valid=valid)
+
+
+def _perturbed(scene, seed=1):
+  rng = np.random.default_rng(seed)
+  n = scene.capacity
+  return dataclasses.replace(
+      scene, means=scene.means + jnp.asarray(rng.normal(0, 0.03, (n, 3)), jnp.float32),
+      sh=scene.sh + jnp.asarray(rng.normal(0, 0.6, scene.sh.shape), jnp.float32))
+
+
+def _reference_rgb(scene, cam):
+  """Float64 brute-force render of the VALID Gaussians only."""
+  keep = np.asarray(scene.valid)
+  means, quats, scales, opacities, sh = (np.asarray(a, np.float64)[keep]
+                                         for a in gs.activated(scene))
+  return ref.reference_rasterize(means, quats, scales, opacities, sh, np.asarray(cam.viewmat),
+                                 np.asarray(cam.K), width=W, height=H, sh_degree=0,
+                                 background=BACKGROUND, eps2d=0.3)["rgb"]
+
+
+def _reference_l1(scene, cam, target):
+  return float(np.mean(np.abs(_reference_rgb(scene, cam) - np.asarray(target, np.float64))))
+
+
+@pytest.fixture(scope="module")
+def problem():
+  """Scene, cameras, targets and capacities shared by every test (no compilation here)."""
+  scene = _scene()
+  cams = [camera.make_camera(fx=30.0, fy=30.0, cx=16.0, cy=12.0, width=W, height=H)]
+  cams += [camera.rotate_yaw(cams[0], 8.0), camera.rotate_yaw(cams[0], -6.0)]
+  truth = _perturbed(scene)
+  targets = [_reference_rgb(truth, c).astype(np.float32) for c in cams]
+  caps = []
+  for s in (scene, truth):
+    means, quats, scales, opacities, _ = gs.activated(s)
+    caps += [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
+                                      width=W, height=H, tile_size=8, eps2d=0.3, margin=2.0)
+             for c in cams]
+  rng = np.random.default_rng(5)
+  noise = [rng.uniform(size=(H, W, 3)).astype(np.float32) for _ in range(2)]
+  return types.SimpleNamespace(
+      scene=scene, cams=cams, targets=targets, noise=noise,
+      tile_capacity=max(c.tile_capacity for c in caps),
+      max_intersections=max(c.max_intersections for c in caps))
+
+
+@pytest.fixture(scope="module")
+def trace_count():
+  """Counts how often the step's renderer is traced (a Python side effect under jit)."""
+  count = [0]
+  real = rasterizer.rasterize
+
+  def counting_rasterize(*args, **kwargs):
+    count[0] += 1
+    return real(*args, **kwargs)
+
+  with pytest.MonkeyPatch.context() as mp:
+    mp.setattr(optimise, "rasterizer",
+               types.SimpleNamespace(**{**vars(rasterizer), "rasterize": counting_rasterize}))
+    yield count
+
+
+def _settings(problem, frames_per_iter):
+  return optimise.OptimiseSettings(
+      lrs=LRS, width=W, height=H, tile_size=8, eps2d=0.3, tile_capacity=problem.tile_capacity,
+      max_intersections=problem.max_intersections, frames_per_iter=frames_per_iter,
+      background=BACKGROUND)
+
+
+@pytest.fixture(scope="module")
+def full_step(problem, trace_count):
+  """(optimiser, step) rendering all F = 3 frame slots every step."""
+  del trace_count
+  return optimise.make_optimise_step(_settings(problem, 0), problem.cams[0].K)
+
+
+@pytest.fixture(scope="module")
+def sampled_step(problem, trace_count):
+  """(optimiser, step) drawing 2 of the F = 4 frame slots per step."""
+  del trace_count
+  return optimise.make_optimise_step(_settings(problem, 2), problem.cams[0].K)
+
+
+def _frames(problem, targets, cam_ids, weights):
+  return optimise.Frames(jnp.asarray(np.stack(targets), jnp.float32),
+                         jnp.stack([problem.cams[i].viewmat for i in cam_ids]),
+                         jnp.asarray(weights, jnp.float32))
+
+
+def _run(step_pair, scene, frames, key=0, opt_state=None):
+  optimiser, step = step_pair
+  if opt_state is None:
+    opt_state = optimiser.init(optimise.trainable(scene))
+  new_scene, new_state, aux = step(_copy(scene), _copy(opt_state), frames, jax.random.key(key))
+  return new_scene, new_state, jax.tree_util.tree_map(np.asarray, aux)
+
+
+def _assert_same_step(a, b):
+  for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    np.testing.assert_array_equal(np.asarray(leaf_a), np.asarray(leaf_b))
+
+
+def test_trainable_leaves_exclude_valid():
+  scene = _scene()
+  params = optimise.trainable(scene)
+  assert set(params) == {"means", "quats", "log_scales", "opacity_logits", "sh"}
+  assert params["sh"] is scene.sh
+
+
+def test_first_loss_is_the_weighted_l1_of_the_reference_render(problem, full_step):
+  """aux['loss'] (before the update) = sum w_f L1_f / sum w_f, invalid slots unrendered."""
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 3.0, 0.0])
+  _, _, aux = _run(full_step, problem.scene, frames)
+  l1 = [_reference_l1(problem.scene, problem.cams[i], t[i]) for i in (0, 1)]
+  assert l1[0] != pytest.approx(l1[1], abs=1e-3)  # The weighting is visible.
+  assert float(aux["loss"]) == pytest.approx((l1[0] + 3.0 * l1[1]) / 4.0, abs=2e-5)
+  assert int(aux["overflow"]) == 0
+
+
+def test_optimise_lowers_the_l1_loss(problem, full_step):
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
+  optimiser, step = full_step
+  scene = _copy(problem.scene)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  losses = []
+  for i in range(40):
+    scene, opt_state, aux = step(scene, opt_state, frames, jax.random.key(i))
+    losses.append(float(aux["loss"]))
+    assert int(aux["overflow"]) == 0
+  assert losses[-1] < 0.6 * losses[0]
+  before = np.mean([_reference_l1(problem.scene, problem.cams[i], t[i]) for i in (0, 1)])
+  after = np.mean([_reference_l1(scene, problem.cams[i], t[i]) for i in (0, 1)])
+  assert after < 0.6 * before
+
+
+def test_step_does_not_retrace(problem, full_step, trace_count):
+  """New weights, targets, keys and frames being added reuse the one compiled step."""
+  optimiser, step = full_step
+  t = problem.targets
+  scene = _copy(problem.scene)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  frames = _frames(problem, [t[0], t[0], t[0]], [0, 0, 0], [1.0, 0.0, 0.0])
+  scene, opt_state, _ = step(scene, opt_state, frames, jax.random.key(0))
+  traced = trace_count[0]
+  assert traced >= 1  # The counter sees tracing at all.
+  for i, (targets, cams, weights) in enumerate([
+      ([t[0], t[1], t[0]], [0, 1, 0], [1.0, 1.0, 0.0]),
+      ([t[0], t[1], t[2]], [0, 1, 2], [1.0, 1.0, 1.0]),
+      ([t[0], t[1], t[2]], [0, 1, 2], [2.0, 0.5, 1.0]),
+  ]):
+    scene, opt_state, aux = step(scene, opt_state, _frames(problem, targets, cams, weights),
+                                 jax.random.key(i + 1))
+  jax.block_until_ready(aux)
+  assert trace_count[0] == traced
+  if hasattr(step, "_cache_size"):
+    assert step._cache_size() == 1  # pylint: disable=protected-access
+
+
+def test_zero_weight_frames_do_not_influence_the_full_step(problem, full_step):
+  t = problem.targets
+  weights = [1.0, 1.0, 0.0]
+  a = _run(full_step, problem.scene, _frames(problem, [t[0], t[1], problem.noise[0]],
+                                             [0, 1, 2], weights))
+  b = _run(full_step, problem.scene, _frames(problem, [t[0], t[1], problem.noise[1]],
+                                             [0, 1, 0], weights))
+  _assert_same_step(a, b)
+  # ...whereas the same slot with a positive weight does change the step.
+  c = _run(full_step, problem.scene, _frames(problem, [t[0], t[1], problem.noise[1]],
+                                             [0, 1, 0], [1.0, 1.0, 0.5]))
+  assert float(c[2]["loss"]) != pytest.approx(float(a[2]["loss"]), abs=1e-4)
+
+
+def test_sampling_draws_only_positive_weight_frames(problem, sampled_step):
+  """With 3 positive slots of 4, each step's loss is the mean L1 of 2 positive frames."""
+  t = problem.targets
+  white = np.ones((H, W, 3), np.float32)  # Far from every render: drawing it would show.
+  frames = _frames(problem, [t[0], t[1], t[2], white], [0, 1, 2, 0], [1.0, 1.0, 1.0, 0.0])
+  l1 = [_reference_l1(problem.scene, problem.cams[i], t[i]) for i in range(3)]
+  l1.append(_reference_l1(problem.scene, problem.cams[0], white))
+  pairs = {pair: (l1[pair[0]] + l1[pair[1]]) / 2 for pair in itertools.combinations(range(4), 2)}
+  seen = set()
+  for key in range(8):
+    _, _, aux = _run(sampled_step, problem.scene, frames, key=key)
+    loss = float(aux["loss"])
+    drawn = min(pairs, key=lambda p: abs(pairs[p] - loss))
+    assert pairs[drawn] == pytest.approx(loss, abs=2e-5)
+    assert 3 not in drawn, f"key {key} drew the zero-weight slot: {drawn}"
+    seen.add(drawn)
+  assert len(seen) >= 2  # Frames are actually drawn at random.
+
+
+def test_zero_weight_slot_does_not_influence_the_sampled_step(problem, sampled_step):
+  t = problem.targets
+  weights = [1.0, 0.0, 1.0, 1.0]
+  for key in range(4):
+    a = _run(sampled_step, problem.scene, _frames(problem, [t[0], problem.noise[0], t[2], t[1]],
+                                                  [0, 1, 2, 1], weights), key=key)
+    b = _run(sampled_step, problem.scene, _frames(problem, [t[0], problem.noise[1], t[2], t[1]],
+                                                  [0, 2, 2, 1], weights), key=key)
+    _assert_same_step(a, b)
+
+
+def test_sampling_never_draws_zero_weight_slots_when_few_frames_are_positive(
+    problem, sampled_step):
+  """One positive slot, frames_per_iter = 2: only that frame may enter the loss."""
+  t = problem.targets
+  frames = _frames(problem, [t[0], problem.noise[0], problem.noise[1], problem.noise[0]],
+                   [0, 1, 2, 0], [1.0, 0.0, 0.0, 0.0])
+  want = _reference_l1(problem.scene, problem.cams[0], t[0])
+  for key in range(3):
+    _, _, aux = _run(sampled_step, problem.scene, frames, key=key)
+    assert float(aux["loss"]) == pytest.approx(want, abs=2e-5)
+
+
+def test_invalid_gaussians_stay_unchanged_and_do_not_affect_the_step(problem, full_step):
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
+  optimiser, step = full_step
+  scene = _copy(problem.scene)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  for i in range(3):
+    scene, opt_state, _ = step(scene, opt_state, frames, jax.random.key(i))
+  for name in optimise.TRAINABLE + ("valid",):
+    np.testing.assert_array_equal(np.asarray(getattr(scene, name))[N_VALID:],
+                                  np.asarray(getattr(problem.scene, name))[N_VALID:],
+                                  err_msg=name)
+  assert not np.array_equal(np.asarray(scene.sh)[:N_VALID], np.asarray(problem.scene.sh)[:N_VALID])
+  # Other values in the invalid slots change nothing for the valid ones.
+  rng = np.random.default_rng(9)
+  other = dataclasses.replace(
+      problem.scene,
+      means=problem.scene.means.at[N_VALID:].set(
+          jnp.asarray(rng.normal(0, 0.5, (N_INVALID, 3)) + [0, 0, 2.5], jnp.float32)),
+      opacity_logits=problem.scene.opacity_logits.at[N_VALID:].set(5.0),
+      sh=problem.scene.sh.at[N_VALID:].set(-1.0))
+  a_scene, _, a_aux = _run(full_step, problem.scene, frames)
+  b_scene, _, b_aux = _run(full_step, other, frames)
+  assert float(a_aux["loss"]) == pytest.approx(float(b_aux["loss"]), abs=1e-7)
+  for name in optimise.TRAINABLE:
+    np.testing.assert_allclose(np.asarray(getattr(a_scene, name))[:N_VALID],
+                               np.asarray(getattr(b_scene, name))[:N_VALID], atol=1e-7,
+                               err_msg=name)
+
+
+def test_per_leaf_learning_rates(problem, full_step):
+  """Adam's first step moves each element by lr * |g| / (|g| + eps): at most lr, ~lr at best."""
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
+  new, _, _ = _run(full_step, problem.scene, frames)
+  for name, lr in LRS:
+    old = np.asarray(getattr(problem.scene, name))
+    delta = np.abs(np.asarray(getattr(new, name), np.float64) - old)
+    if lr == 0.0:
+      np.testing.assert_array_equal(delta, 0.0, err_msg=name)
+    else:
+      # float32 rounding of old + update adds up to one ulp of the old value.
+      assert np.all(delta <= lr + np.spacing(np.abs(old))), name
+      assert delta.max() == pytest.approx(lr, rel=1e-3), name
