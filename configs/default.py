@@ -110,6 +110,9 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.output.turntable = True
   c.output.turntable_frames = 24  # Frames per sweep (there and back).
   c.output.turntable_format = "mp4"  # mp4 (falls back to gif without an encoder) or gif.
+  # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
+  # views expose the geometry of completed regions, which pure rotations cannot.
+  c.output.eval_backward = 0.0
 
   if variant == "smoke":
     c.input.width, c.input.height = 128, 72

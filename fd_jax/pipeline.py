@@ -56,6 +56,8 @@ def validate_config(config) -> None:
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (PREDICTORS, "predictor", config.predictor.backend)):
     backends.check_backend_name(registry, kind, name)
+  if not float(config.output.eval_backward) >= 0:
+    raise UserError(f"output.eval_backward must be >= 0 metres, got {config.output.eval_backward}")
   if config.output.turntable_format not in ("mp4", "gif"):
     raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
                     "use mp4 or gif")
@@ -159,7 +161,7 @@ def run(config, workdir: str) -> dict:
   validate_config(config)
   poses = schedule_lib.poses_from_config(config.schedule)
   t = time.perf_counter()
-  view = inputs.load_input(config.input, schedule_lib.evaluation_poses(poses))
+  view = inputs.load_input(config.input, _evaluation_poses(config, poses))
   if view.depth is None and config.depth.input_backend == "auto":
     raise UserError("no depth for the input image: pass --config.input.depth=FILE or "
                     "--config.depth.input_backend=constant")
@@ -209,7 +211,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
   initial_observed = {
       p: np.asarray(masking.coverage_mask(renderer(scene, p.camera(cam0)).alpha,
                                           threshold=config.mask.alpha_threshold))
-      for p in schedule_lib.evaluation_poses(poses)}
+      for p in _evaluation_poses(config, poses)}
   # Reserve room for every Gaussian the schedule can add (at most R0's hole at each
   # pose), so the jitted renderers and the optimiser step compile about once.
   bound = gs.num_valid(scene) + per_pixel * sum(int((~initial_observed[p]).sum()) for p in poses)
@@ -298,7 +300,7 @@ def _write_outputs(config, view, poses, scene, renderer, initial_observed, stage
                                                     "opacity_logits", "sh", "valid")})
   per_angle = {}
   renders = {}
-  for pose in schedule_lib.evaluation_poses(poses):
+  for pose in _evaluation_poses(config, poses):
     out = renderer(scene, pose.camera(cam0))
     renders[pose] = out.rgb
     io_lib.save_png(stage.file("views", f"{pose.file_tag}.png"), out.rgb)
@@ -337,8 +339,12 @@ def _write_outputs(config, view, poses, scene, renderer, initial_observed, stage
   return {"angles": per_angle, "num_gaussians": gs.num_valid(scene), "caption_file": "caption.txt"}
 
 
+def _evaluation_poses(config, poses):
+  return schedule_lib.evaluation_poses(poses, backward_m=float(config.output.eval_backward))
+
+
 def _contact_sheet(stage, view, poses, renders):
-  order = schedule_lib.evaluation_poses(poses)
+  order = schedule_lib.evaluation_poses(poses)  # the visited poses only
   rows = [np.concatenate([renders[a] for a in order], 1)]
   if view.ground_truth:
     rows.append(np.concatenate([view.ground_truth.get(a, np.zeros_like(renders[a]))

@@ -87,6 +87,14 @@ def poses_from_config(schedule_cfg) -> list[Pose]:
   return poses
 
 
-def evaluation_poses(poses) -> list[Pose]:
-  """The visited poses plus the input pose, sorted (yaw first, backward poses last)."""
-  return sorted(set(poses) | {Pose(0.0)}, key=lambda p: (p.backward_m, p.yaw_deg))
+def evaluation_poses(poses, *, backward_m: float = 0.0) -> list[Pose]:
+  """The visited poses plus the input pose, sorted (yaw first, backward poses last).
+
+  With `backward_m` > 0, every yaw (and 0) is also evaluated after moving back that far:
+  a translated view, where the geometry of completed regions shows (a pure rotation
+  shows none of it).
+  """
+  out = set(poses) | {Pose(0.0)}
+  if backward_m:
+    out |= {Pose(p.yaw_deg, float(backward_m)) for p in list(out) if not p.backward_m}
+  return sorted(out, key=lambda p: (p.backward_m, p.yaw_deg))
