@@ -45,6 +45,13 @@ def validate_depth(depth: np.ndarray, shape, what: str) -> np.ndarray:
   return depth.astype(np.float32)
 
 
+def _read_depth(path: str, png_scale: float, shape):
+  """The validated depth file at `path` matching an image of `shape`, or None if no path."""
+  if not path:
+    return None
+  return validate_depth(io_lib.load_depth(path, png_scale=png_scale), shape, f"depth {path}")
+
+
 def preprocess(image, depth, cam: camera_lib.Camera, *, crop_multiple: int, width: int,
                height: int):
   """Centre crop to multiples, resize to width x height; returns (image, depth, camera)."""
@@ -116,19 +123,14 @@ def _dataset_input(cfg, poses) -> InputView:
   image = io_lib.load_image(paths["input"])
   h, w = image.shape[:2]
   depth_path = cfg.depth or (paths["depth"] if os.path.isfile(paths["depth"]) else "")
-  depth = None
-  if depth_path:
-    depth = validate_depth(io_lib.load_depth(depth_path, png_scale=cfg.depth_png_scale),
-                           (h, w), f"depth {depth_path}")
+  depth = _read_depth(depth_path, cfg.depth_png_scale, (h, w))
   if cfg.fx or cfg.hfov_deg:
     fx, fy, cx, cy = _intrinsics(cfg, w, h)
   else:
-    sx, sy = w / replica.SIZE[0], h / replica.SIZE[1]
     if (w, h) != replica.SIZE:
       print(f"note: {paths['input']} is {w}x{h}, not {replica.SIZE[0]}x{replica.SIZE[1]}; "
             "scaling the Replica intrinsics to it")
-    fx, fy, cx, cy = (replica.INTRINSICS[0] * sx, replica.INTRINSICS[1] * sy,
-                      replica.INTRINSICS[2] * sx, replica.INTRINSICS[3] * sy)
+    fx, fy, cx, cy = replica.scaled_intrinsics(w, h)
   cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
   kw = dict(crop_multiple=cfg.crop_multiple, width=cfg.width, height=cfg.height)
   image_p, depth_p, cam_p = preprocess(image, depth, cam, **kw)
@@ -165,10 +167,7 @@ def load_input(cfg, poses) -> InputView:
     return _synthetic_input(cfg, poses)
   image = io_lib.load_image(cfg.image)
   h, w = image.shape[:2]
-  depth = None
-  if cfg.depth:
-    depth = validate_depth(io_lib.load_depth(cfg.depth, png_scale=cfg.depth_png_scale),
-                           (h, w), f"depth {cfg.depth}")
+  depth = _read_depth(cfg.depth, cfg.depth_png_scale, (h, w))
   fx, fy, cx, cy = _intrinsics(cfg, w, h)
   cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
   image, depth, cam = preprocess(image, depth, cam, crop_multiple=cfg.crop_multiple,

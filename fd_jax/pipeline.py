@@ -127,8 +127,9 @@ class _Renderer:
     return jax.tree_util.tree_map(np.asarray, out)
 
 
-def _optimise(config, renderer, scene, frames_list, key, log, iters, *, newest=-1,
+def _optimise(config, renderer, scene, frames_list, key, log, iters, *, n_slots, newest=-1,
               frames_per_iter=None):
+  """`iters` Adam steps over `frames_list` padded to `n_slots` (fixed: no retracing)."""
   cams = [c for c, _, _ in frames_list]
   cap = renderer.capacity(scene, cams)
   c0 = cams[0]
@@ -138,8 +139,8 @@ def _optimise(config, renderer, scene, frames_list, key, log, iters, *, newest=-
            ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
       width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
-      frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter), background=tuple(config.render.background))
-  n_slots = len(schedule_lib.poses_from_config(config.schedule)) + 1
+      frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
+      background=tuple(config.render.background))
   pad = n_slots - len(frames_list)
   targets = np.stack([t for _, t, _ in frames_list] + [frames_list[0][1]] * pad)
   views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
@@ -269,14 +270,14 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
       t = time.perf_counter()
       newest = len(frames) - 1 if config.optimise.always_newest else -1
       scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, i), log,
-                        int(config.optimise.iters), newest=newest)
+                        int(config.optimise.iters), n_slots=len(poses) + 1, newest=newest)
       timing["optimise"] += time.perf_counter() - t
 
   if config.optimise.enabled and config.optimise.final_iters > 0:
     t = time.perf_counter()
     log(f"final optimisation over all {len(frames)} frames")
     scene = _optimise(config, renderer, scene, frames, jax.random.fold_in(root, 999), log,
-                      int(config.optimise.final_iters),
+                      int(config.optimise.final_iters), n_slots=len(poses) + 1,
                       frames_per_iter=int(config.optimise.final_frames_per_iter))
     timing["optimise"] += time.perf_counter() - t
 

@@ -24,11 +24,18 @@ from fd_jax import camera as camera_lib
 from fd_jax import io as io_lib
 from fd_jax import synthetic
 
-__all__ = ["SIZE", "INTRINSICS", "ANGLES", "paths", "scenes", "write_synthetic_suite"]
+__all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
+           "write_synthetic_suite"]
 
 SIZE = (1200, 680)  # width, height
 INTRINSICS = (600.0, 600.0, 599.5 + 0.5, 339.5 + 0.5)  # fx, fy, cx, cy (+0.5 centres)
 ANGLES = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)
+
+
+def scaled_intrinsics(width: int, height: int) -> tuple[float, float, float, float]:
+  """Replica's (fx, fy, cx, cy) scaled per axis to a width x height image."""
+  sx, sy = width / SIZE[0], height / SIZE[1]
+  return (INTRINSICS[0] * sx, INTRINSICS[1] * sy, INTRINSICS[2] * sx, INTRINSICS[3] * sy)
 
 
 def paths(root: str, scene: str) -> dict:
@@ -63,10 +70,8 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
   Cameras have the Replica intrinsics scaled per axis to width x height (what the
   reader assumes); depth/ holds the exact input depth. Returns the scene ids (str(seed)).
   """
-  sx, sy = width / SIZE[0], height / SIZE[1]
   # The reader scales the Replica intrinsics per axis; render with exactly those.
-  intrinsics = dict(fx=INTRINSICS[0] * sx, fy=INTRINSICS[1] * sy, cx=INTRINSICS[2] * sx,
-                    cy=INTRINSICS[3] * sy)
+  intrinsics = dict(zip(("fx", "fy", "cx", "cy"), scaled_intrinsics(width, height)))
   captions_file = paths(root, "")["captions"]
   captions = {}
   if os.path.isfile(captions_file):
