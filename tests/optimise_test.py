@@ -139,6 +139,18 @@ def _run(step_pair, scene, frames, key=0, opt_state=None):
   return new_scene, new_state, jax.tree_util.tree_map(np.asarray, aux)
 
 
+def _iterate(step_pair, scene, frames, iters):
+  """`iters` steps from a fresh optimiser state; returns (scene, [aux per step])."""
+  optimiser, step = step_pair
+  scene = _copy(scene)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  auxes = []
+  for i in range(iters):
+    scene, opt_state, aux = step(scene, opt_state, frames, jax.random.key(i))
+    auxes.append(jax.tree_util.tree_map(np.asarray, aux))
+  return scene, auxes
+
+
 def _assert_same_step(a, b):
   for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
     np.testing.assert_array_equal(np.asarray(leaf_a), np.asarray(leaf_b))
@@ -165,14 +177,9 @@ def test_first_loss_is_the_weighted_l1_of_the_reference_render(problem, full_ste
 def test_optimise_lowers_the_l1_loss(problem, full_step):
   t = problem.targets
   frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
-  optimiser, step = full_step
-  scene = _copy(problem.scene)
-  opt_state = optimiser.init(optimise.trainable(scene))
-  losses = []
-  for i in range(40):
-    scene, opt_state, aux = step(scene, opt_state, frames, jax.random.key(i))
-    losses.append(float(aux["loss"]))
-    assert int(aux["overflow"]) == 0
+  scene, auxes = _iterate(full_step, problem.scene, frames, 40)
+  losses = [float(aux["loss"]) for aux in auxes]
+  assert all(int(aux["overflow"]) == 0 for aux in auxes)
   assert losses[-1] < 0.6 * losses[0]
   before = np.mean([_reference_l1(problem.scene, problem.cams[i], t[i]) for i in (0, 1)])
   after = np.mean([_reference_l1(scene, problem.cams[i], t[i]) for i in (0, 1)])
@@ -261,11 +268,7 @@ def test_sampling_never_draws_zero_weight_slots_when_few_frames_are_positive(
 def test_invalid_gaussians_stay_unchanged_and_do_not_affect_the_step(problem, full_step):
   t = problem.targets
   frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
-  optimiser, step = full_step
-  scene = _copy(problem.scene)
-  opt_state = optimiser.init(optimise.trainable(scene))
-  for i in range(3):
-    scene, opt_state, _ = step(scene, opt_state, frames, jax.random.key(i))
+  scene, _ = _iterate(full_step, problem.scene, frames, 3)
   for name in optimise.TRAINABLE + ("valid",):
     np.testing.assert_array_equal(np.asarray(getattr(scene, name))[N_VALID:],
                                   np.asarray(getattr(problem.scene, name))[N_VALID:],
