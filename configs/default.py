@@ -44,6 +44,10 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.predictor.second_layer = False  # A second Gaussian behind each pixel (fills disocclusions).
   c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
   c.predictor.second_layer_opacity = 0.5
+  # backend=flash3d: the .npz written by experiments/convert_flash3d.py (README "Flash3D").
+  # Its SH degree (1) and layers come from the checkpoint; input.pad is its border padding.
+  c.predictor.params = ""
+  c.predictor.flash3d_layers = 0  # Gaussians per pixel to keep: 0 = all (2), 1 = surface only.
 
   c.schedule = ml_collections.ConfigDict()
   # Yaw angles in degrees, visited in this order (positive turns toward +x). The paper's
@@ -70,18 +74,48 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.caption.backend = "static"
   c.caption.prompt = "an indoor room"
   c.caption.mapping_file = ""  # JSON {image file name: caption} for the `mapping` backend.
+  # `transformers_vlm` (extra [vlm]): a local image-text-to-text model folder, e.g. a copy
+  # of Llama-3.2-11B-Vision-Instruct, LLaVA or Qwen2-VL. `prompt` is its fallback caption.
+  c.caption.model_path = ""
+  c.caption.question = "Describe the scene briefly."
+  c.caption.style = "short"  # short: one sentence (fits CLIP's 77 tokens); long: detailed.
+  c.caption.temperature = 0.0  # 0 = greedy; > 0 samples, seeded by `seed`.
+  c.caption.max_new_tokens = 60
+  c.caption.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
+  c.caption.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
   c.inpaint = ml_collections.ConfigDict()
   c.inpaint.backend = "opencv_telea"
   c.inpaint.radius = 5  # cv2.inpaint neighbourhood radius (pixels).
+  c.inpaint.patch_size = 3  # `patchmatch` (extra [patchmatch]): patch radius in pixels.
+  # `sd2_inpaint` / `sdxl_inpaint` (extra [diffusion]): a local diffusers folder, e.g. a
+  # copy of stabilityai/stable-diffusion-2-inpainting. The seed comes from the run key.
+  c.inpaint.model_path = ""
+  c.inpaint.strength = 1.0  # 1 = repaint the hole from noise.
+  c.inpaint.steps = 50
+  c.inpaint.guidance_scale = 7.5
+  c.inpaint.negative_prompt = ""
+  c.inpaint.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
+  c.inpaint.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
+  c.inpaint.work_pixels = 0  # Model input area (aspect kept, sides % 8); 0 = native (512^2 SD2).
+  c.inpaint.mask_dilate_px = 4  # Model mask grown by this (render px); the output keeps `mask`.
+  c.inpaint.mask_feather_px = 0  # Blend band outside the hole; 0 = observed pixels bit-exact.
 
   c.depth = ml_collections.ConfigDict()
-  c.depth.backend = "rendered"  # Depth of new views: rendered, constant, file.
+  c.depth.backend = "rendered"  # New views: rendered, constant, file, transformers_depth.
   c.depth.input_backend = "auto"  # Depth of I0: auto (given file or synthetic truth), constant.
   c.depth.constant = 3.0  # Metres, for the `constant` backend.
   c.depth.align = True  # Fit scale (and shift) of new depth to the scene on observed pixels.
   c.depth.align_shift = False
   c.depth.align_iters = 10  # IRLS iterations of the robust fit.
+  # `transformers_depth` (extra [depth]): a local depth-estimation model folder, e.g. a
+  # copy of Depth-Anything-V2-Metric-Indoor-Large-hf.
+  c.depth.model_path = ""
+  c.depth.mode = "auto"  # auto (from the model config), metric (metres), relative (disparity).
+  c.depth.relative_median_m = 3.0  # Relative output with no scene to align to: median depth.
+  c.depth.relative_max_factor = 10.0  # Relative: depth capped at this x the farthest render.
+  c.depth.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
+  c.depth.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
   c.optimise = ml_collections.ConfigDict()
   c.optimise.enabled = True

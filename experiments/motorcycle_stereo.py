@@ -59,7 +59,7 @@ def evaluate(config, scale: float = 0.5):
   `config` is `configs/default.py`'s (predictor and render sections are used).
   """
   left, right, depth, left_cam, right_cam = load_pair(scale)
-  predict = pipeline.PREDICTORS[config.predictor.backend](config)
+  predict = pipeline.make_predictor(config)
   scene = predict(left, np.where(np.isfinite(depth), depth, 0.0), left_cam)
   out = rasterizer.render(scene, right_cam, eps2d=float(config.render.eps2d),
                           tile_size=int(config.render.tile_size))

@@ -9,6 +9,9 @@
     with tr (S1 S2)^(1/2) = sum sqrt(eig(S1^(1/2) S2 S1^(1/2))) (symmetric, PSD), so no
     general matrix square root (and none of its complex round-off) is needed.
     With n of a few tens it is strongly biased upward: report n beside it.
+    From the features themselves (`frechet_distance_features`), with centred features
+    A [n, d], B [m, d]: tr (S1 S2)^(1/2) = sum of the singular values of
+    A B^T / sqrt((n - 1)(m - 1)), exact and O(n m d) instead of O(d^3) when n, m << d.
   * KID: the unbiased estimate of MMD^2 with the cubic polynomial kernel
     k(x, y) = (x.y / d + 1)^3, averaged over subsets (all samples when n is small).
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["feature_statistics", "frechet_distance", "kid"]
+__all__ = ["feature_statistics", "frechet_distance", "frechet_distance_features", "kid"]
 
 
 def feature_statistics(features) -> tuple[np.ndarray, np.ndarray]:
@@ -44,6 +47,19 @@ def frechet_distance(mu1, sigma1, mu2, sigma2) -> float:
   tr_sqrt = np.sum(np.sqrt(np.clip(eig, 0.0, None)))
   diff = mu1 - mu2
   return float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * tr_sqrt)
+
+
+def frechet_distance_features(real, fake) -> float:
+  """Frechet distance of the Gaussians fitted to two feature sets [n, d] and [m, d]
+  (unbiased covariances), through the small n x m cross matrix (see module doc)."""
+  x, y = np.asarray(real, np.float64), np.asarray(fake, np.float64)
+  if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1] or min(x.shape[0], y.shape[0]) < 2:
+    raise ValueError(f"need features [n >= 2, d] of the same d, got {x.shape} and {y.shape}")
+  a, b = x - x.mean(0), y - y.mean(0)
+  na, nb = x.shape[0] - 1, y.shape[0] - 1
+  tr_sqrt = np.sum(np.linalg.svd(a @ b.T, compute_uv=False)) / np.sqrt(na * nb)
+  diff = x.mean(0) - y.mean(0)
+  return float(diff @ diff + np.sum(a * a) / na + np.sum(b * b) / nb - 2.0 * tr_sqrt)
 
 
 def kid(real, fake, *, num_subsets: int = 100, subset_size: int = 1000,

@@ -22,7 +22,7 @@ from fd_jax import replica
 from fd_jax import synthetic
 from fd_jax.errors import UserError
 
-__all__ = ["InputView", "load_input", "preprocess", "validate_depth"]
+__all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth"]
 
 
 @dataclasses.dataclass
@@ -104,6 +104,20 @@ def _synthetic_input(cfg, poses):
   return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth)
 
 
+def dataset_camera(cfg, width: int, height: int) -> camera_lib.Camera:
+  """The camera of a width x height Replica-layout image at the world origin.
+
+  Intrinsics from `cfg` (fx/fy/cx/cy or hfov_deg) when given, else Replica's scaled
+  to the image; this is the camera of the input view and of the ground truth before
+  any crop or resize (rotate it with `camera.rotate_yaw` for an evaluation angle).
+  """
+  if cfg.fx or cfg.hfov_deg:
+    fx, fy, cx, cy = _intrinsics(cfg, width, height)
+  else:
+    fx, fy, cx, cy = replica.scaled_intrinsics(width, height)
+  return camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
+
+
 def _dataset_input(cfg, poses) -> InputView:
   root = cfg.dataset
   if not os.path.isdir(root):
@@ -124,14 +138,10 @@ def _dataset_input(cfg, poses) -> InputView:
   h, w = image.shape[:2]
   depth_path = cfg.depth or (paths["depth"] if os.path.isfile(paths["depth"]) else "")
   depth = _read_depth(depth_path, cfg.depth_png_scale, (h, w))
-  if cfg.fx or cfg.hfov_deg:
-    fx, fy, cx, cy = _intrinsics(cfg, w, h)
-  else:
-    if (w, h) != replica.SIZE:
-      print(f"note: {paths['input']} is {w}x{h}, not {replica.SIZE[0]}x{replica.SIZE[1]}; "
-            "scaling the Replica intrinsics to it")
-    fx, fy, cx, cy = replica.scaled_intrinsics(w, h)
-  cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
+  if (w, h) != replica.SIZE and not (cfg.fx or cfg.hfov_deg):
+    print(f"note: {paths['input']} is {w}x{h}, not {replica.SIZE[0]}x{replica.SIZE[1]}; "
+          "scaling the Replica intrinsics to it")
+  cam = dataset_camera(cfg, w, h)
   kw = dict(crop_multiple=cfg.crop_multiple, width=cfg.width, height=cfg.height)
   image_p, depth_p, cam_p = preprocess(image, depth, cam, **kw)
   truth = {}

@@ -87,8 +87,10 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 
 @contextlib.contextmanager
 def atomic_write(path: str, mode: str = "wb"):
-  """Yields a temp file next to `path`; renames it over `path` only on success."""
+  """Yields a temp file next to `path` (its folder created); renames it over `path`
+  only on success."""
   directory = os.path.dirname(os.path.abspath(path))
+  os.makedirs(directory, exist_ok=True)
   fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
   try:
     with os.fdopen(fd, mode) as f:

@@ -34,15 +34,22 @@ def keep_pixels(new: gs.GaussianScene, keep: jnp.ndarray) -> gs.GaussianScene:
 def to_world(scene: gs.GaussianScene, camera: camera_lib.Camera) -> gs.GaussianScene:
   """Moves a camera-space scene to world space: x_w = R^T (x_c - t), q_w = q(R^T) * q_c.
 
-  View-dependent SH (degree >= 1) is NOT rotated; predictors here emit view-independent
-  colour (higher bands zero) so this is exact for them.
+  SH band 1 is rotated with the Gaussians: its colour term is C1 v . d with
+  v = (-c, -a, b) for the coefficients (a, b, c) of sh[:, 1:4] (fd_jax.sh's basis), so
+  v_w = R^T v. Bands >= 2 are not rotated (no predictor here emits them).
   """
   rot = camera.viewmat[:3, :3]
   t = camera.viewmat[:3, 3]
   means = (scene.means - t) @ rot  # == R^T (x - t) row-wise
   q_c2w = gs.rotmat_to_quat(rot.T)
   quats = gs.quat_multiply(jnp.broadcast_to(q_c2w, scene.quats.shape), scene.quats)
-  return dataclasses.replace(scene, means=means, quats=quats)
+  sh = scene.sh
+  if scene.sh_degree >= 1:
+    a, b, c = sh[:, 1], sh[:, 2], sh[:, 3]  # each [N, 3] (per colour channel)
+    v = jnp.stack([-c, -a, b], 1)  # [N, 3 (xyz), 3 (rgb)]
+    v_w = jnp.einsum("ij,njc->nic", rot.T, v)
+    sh = sh.at[:, 1].set(-v_w[:, 1]).at[:, 2].set(v_w[:, 2]).at[:, 3].set(-v_w[:, 0])
+  return dataclasses.replace(scene, means=means, quats=quats, sh=sh)
 
 
 def capacity_for(n: int) -> int:

@@ -10,6 +10,7 @@ Data flow (host stages at the edges, jitted pure functions in the middle):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -21,6 +22,7 @@ import numpy as np
 from fd_jax import align
 from fd_jax import backends
 from fd_jax import camera as camera_lib
+from fd_jax import flash3d
 from fd_jax import gaussians as gs
 from fd_jax import inputs
 from fd_jax import io as io_lib
@@ -35,7 +37,8 @@ from fd_jax import reproject
 from fd_jax import schedule as schedule_lib
 from fd_jax.errors import UserError
 
-__all__ = ["validate_config", "run", "PREDICTORS"]
+__all__ = ["validate_config", "run", "complete", "Completion", "Renderer", "make_predictor",
+           "initial_scene", "PREDICTORS"]
 
 PREDICTORS = {
     "geometric": lambda c: predictor_lib.GeometricPredictor(
@@ -44,6 +47,7 @@ PREDICTORS = {
         second_layer=c.predictor.second_layer,
         second_layer_offset=c.predictor.second_layer_offset,
         second_layer_opacity=c.predictor.second_layer_opacity),
+    "flash3d": lambda c: flash3d.from_config(c),  # learned; needs predictor.params
 }
 
 
@@ -83,8 +87,13 @@ class _Log:
       f.write("\n".join(self.lines) + "\n")
 
 
-class _Renderer:
-  """Renders a scene at a camera, planning (bucketed) capacities on the host."""
+class Renderer:
+  """Renders a scene at a camera, planning (bucketed) capacities on the host.
+
+  `renderer(scene, camera)` returns the rasterizer output as numpy (rgb [H, W, 3],
+  alpha [H, W], depth [H, W]); compiled functions are cached per image size and
+  capacity, and capacities only grow, so repeated calls reuse them.
+  """
 
   def __init__(self, config):
     self.tile_size = int(config.render.tile_size)
@@ -93,10 +102,11 @@ class _Renderer:
     self.background = jnp.asarray(config.render.background, jnp.float32)
     self._jitted = {}
     self._steps = {}
-    self._cap = rasterizer.Capacity(0, 0)
+    self._caps = {}  # (width, height) -> Capacity
 
   def capacity(self, scene, cameras):
-    """Capacity for these cameras; it only grows, so compiled functions are reused."""
+    """Capacity for these cameras (of one size); per image size it only grows, so
+    compiled functions are reused."""
     means, quats, scales, opacities, _ = gs.activated(scene)
     caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
                                      width=c.width, height=c.height, tile_size=self.tile_size,
@@ -104,12 +114,15 @@ class _Renderer:
             for c in cameras]
     need = rasterizer.Capacity(max(c.max_intersections for c in caps),
                                max(c.tile_capacity for c in caps))
-    if need.max_intersections > self._cap.max_intersections or (
-        need.tile_capacity > self._cap.tile_capacity):
-      self._cap = rasterizer.Capacity(
-          max(self._cap.max_intersections, int(need.max_intersections * self.margin)),
-          max(self._cap.tile_capacity, int(need.tile_capacity * self.margin)))
-    return self._cap
+    size = (cameras[0].width, cameras[0].height)
+    cap = self._caps.get(size, rasterizer.Capacity(0, 0))
+    if need.max_intersections > cap.max_intersections or (
+        need.tile_capacity > cap.tile_capacity):
+      cap = rasterizer.Capacity(
+          max(cap.max_intersections, int(need.max_intersections * self.margin)),
+          max(cap.tile_capacity, int(need.tile_capacity * self.margin)))
+      self._caps[size] = cap
+    return cap
 
   def optimise_step(self, settings, K):
     if settings not in self._steps:
@@ -157,8 +170,41 @@ def _optimise(config, renderer, scene, frames_list, key, log, iters, *, n_slots,
   return scene
 
 
+@dataclasses.dataclass(frozen=True)
+class Completion:
+  """What `complete` returns: the metrics dict, the final scene (world = I0's camera
+  frame) and the input view it was completed from."""
+
+  metrics: dict
+  scene: gs.GaussianScene
+  view: inputs.InputView
+
+
+def make_predictor(config):
+  """The `GaussianPredictor` named by `config.predictor.backend`."""
+  backends.check_backend_name(PREDICTORS, "predictor", config.predictor.backend)
+  return PREDICTORS[config.predictor.backend](config)
+
+
+def initial_scene(config, view, predict):
+  """R0 in world coordinates and the depth of I0 it was placed on."""
+  depth0 = view.depth
+  if depth0 is None:
+    depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
+  return merge.to_world(predict(view.image, depth0, view.camera), view.camera), depth0
+
+
 def run(config, workdir: str) -> dict:
   """Runs the whole job; returns the metrics dict. Raises UserError for bad input."""
+  return complete(config, workdir).metrics
+
+
+def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Completion:
+  """Runs the whole job, writes the workdir, returns metrics and the final scene.
+
+  `renderer`: a `Renderer` of the same render settings to reuse (its compiled
+  functions carry over between runs, e.g. the scenes of an evaluation).
+  """
   validate_config(config)
   poses = schedule_lib.poses_from_config(config.schedule)
   t = time.perf_counter()
@@ -172,21 +218,21 @@ def run(config, workdir: str) -> dict:
                                     config)
   depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
                                         config.depth.backend, config)
-  predict = PREDICTORS[config.predictor.backend](config)
+  predict = make_predictor(config)
   input_s = time.perf_counter() - t  # loading, preprocessing, ground-truth views
   stage = io_lib.StagedWorkdir(workdir)
   try:
-    result = _run(config, view, poses, caption_backend, inpainter, depth_backend, predict,
-                  stage, input_s)
+    result, scene = _run(config, view, poses, caption_backend, inpainter, depth_backend,
+                         predict, stage, input_s, renderer or Renderer(config))
     stage.commit()
-    return result
+    return Completion(result, scene, view)
   except BaseException:
     stage.discard()
     raise
 
 
 def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict, stage,
-         input_s):
+         input_s, renderer):
   log = _Log(stage.file("log.txt"))
   timing = {"input": input_s}
   root = jax.random.PRNGKey(int(config.seed))
@@ -199,14 +245,10 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
   timing["caption"] = time.perf_counter() - t
 
   t = time.perf_counter()
-  depth0 = view.depth
-  if depth0 is None:
-    depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
   cam0 = view.camera
-  scene = merge.to_world(predict(view.image, depth0, cam0), cam0)
+  scene, depth0 = initial_scene(config, view, predict)
   per_pixel = scene.capacity // (cam0.width * cam0.height)  # Gaussians per pixel
   timing["predict"] = time.perf_counter() - t
-  renderer = _Renderer(config)
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
   # Coverage of the input-only scene R0 at every pose (metrics' "before" and "observed").
   initial_observed = {
@@ -289,7 +331,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
   io_lib.save_json(stage.file("metrics.json"), result)
   log(f"done in {result['timing_s']['total']:.1f}s; outputs in {stage.workdir}")
   log.save()
-  return result
+  return result, scene
 
 
 def _write_outputs(config, view, poses, scene, renderer, initial_observed, stage, log):

@@ -64,11 +64,13 @@ def _save_jpeg(path: str, image: np.ndarray) -> None:
 
 
 def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 680,
-                          supersample: int = 3) -> list[str]:
+                          supersample: int = 3, only=None) -> list[str]:
   """Writes rooms of `fd_jax.synthetic` (one scene per seed) in this layout.
 
   Cameras have the Replica intrinsics scaled per axis to width x height (what the
-  reader assumes); depth/ holds the exact input depth. Returns the scene ids (str(seed)).
+  reader assumes); depth/ holds the exact input depth. The caption mapping lists every
+  seed of `seeds`; `only` (a subset) limits which scenes are rendered, so parallel
+  shards can each write their own scenes and the same mapping. Returns the scene ids.
   """
   # The reader scales the Replica intrinsics per axis; render with exactly those.
   intrinsics = dict(zip(("fx", "fy", "cx", "cy"), scaled_intrinsics(width, height)))
@@ -78,22 +80,25 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
     with open(captions_file, encoding="utf-8") as f:
       captions = json.load(f)
   ids = []
+  render = None if only is None else {str(int(x)) for x in only}
   for seed in seeds:
     s = str(int(seed))
     room = synthetic.make_room(int(seed))
+    captions[f"{s}_4.jpg"] = synthetic.describe(room)
+    ids.append(s)
+    if render is not None and s not in render:
+      continue
     cam = dataclasses.replace(synthetic.default_camera(width=width, height=height),
                               **{k: np.float32(v) for k, v in intrinsics.items()})
     p = paths(root, s)
     image, depth = synthetic.render_view(room, cam, supersample=supersample)
-    _save_jpeg(p["input"], image)
     os.makedirs(os.path.dirname(p["depth"]), exist_ok=True)
     with io_lib.atomic_write(p["depth"]) as f:
       np.save(f, depth)
     for a, path in p["gt"].items():
       _save_jpeg(path, synthetic.render_view(room, camera_lib.rotate_yaw(cam, a),
                                              supersample=supersample)[0])
-    captions[os.path.basename(p["input"])] = f"A synthetic indoor room (seed {s})."
-    ids.append(s)
+    _save_jpeg(p["input"], image)  # last: the scene is listed once it is complete
   os.makedirs(os.path.join(root, "input"), exist_ok=True)
   io_lib.save_json(captions_file, captions)
   return ids

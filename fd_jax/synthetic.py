@@ -37,6 +37,7 @@ from fd_jax import camera as camera_lib
 __all__ = [
     "Room",
     "make_room",
+    "describe",
     "default_camera",
     "look_camera",
     "render_view",
@@ -1369,3 +1370,25 @@ def render_yaw_views(room: Room, camera, angles_deg: Sequence[float], **kw):
   for a in angles_deg:
     out[float(a)] = render_view(room, camera_lib.rotate_yaw(camera, float(a)), **kw)
   return out
+
+
+_FLOOR_WORDS = {_FLOOR_WOOD: "a wooden floor", _TILES: "a tiled floor", _CHECKER: "a checkered floor"}
+_WALL_WORDS = {_PLASTER: "plain painted walls", _WALLPAPER: "patterned wallpaper"}
+_OBJECT_WORDS = (("sofa_base", "a sofa"), ("table_top", "a table with a vase and a book"),
+                 ("bookshelf", "a bookshelf"), ("cabinet", "a cabinet"),
+                 ("lamp_shade", "a floor lamp"), ("rug", "a rug"), ("picture", "a framed picture"),
+                 ("window", "a bright window"), ("door", "a door"), ("crate", "a wooden crate"))
+
+
+def describe(room: Room) -> str:
+  """A one-sentence caption of the room (its floor, walls and furniture), e.g. the
+  prompt of the synthetic suite's caption mapping."""
+  mats = [int(m) for m in room.surface_material[:_NUM_ROOM_FACES]]
+  floor = _FLOOR_WORDS.get(mats[3], "a floor")
+  walls = sorted({_WALL_WORDS[m] for i, m in enumerate(mats) if i in (0, 1, 5)
+                  and m in _WALL_WORDS})
+  names = set(room.box_names)
+  objects = [w for n, w in _OBJECT_WORDS if n in names]
+  return (f"A living room with {floor}, {' and '.join(walls) or 'walls'}, "
+          f"{', '.join(objects[:-1])} and {objects[-1]}." if len(objects) > 1 else
+          f"A living room with {floor} and {' and '.join(walls) or 'walls'}.")

@@ -86,3 +86,24 @@ def test_kid_subsets_are_seeded():
   assert a[1] > 0
   with pytest.raises(ValueError, match="same d"):
     dm.kid(x, np.ones((5, 3)))
+
+
+@pytest.mark.parametrize("n,m,d", [(20, 20, 64), (12, 30, 16), (50, 40, 8)])
+def test_frechet_distance_from_features_matches_scipy_sqrtm(n, m, d):
+  # Few samples in many dimensions (the evaluation's 20 images x 2048 features) and
+  # the opposite: the n x m cross-matrix form against sqrtm of the full covariances.
+  rng = np.random.default_rng(n + m + d)
+  x = rng.normal(size=(n, d)) @ rng.normal(size=(d, d))
+  y = 1.3 * rng.normal(size=(m, d)) + 0.4
+  mu1, s1 = x.mean(0), np.cov(x, rowvar=False)
+  mu2, s2 = y.mean(0), np.cov(y, rowvar=False)
+  assert dm.frechet_distance_features(x, y) == pytest.approx(
+      _reference_fid(mu1, s1, mu2, s2), rel=1e-6)
+  assert dm.frechet_distance_features(x, x) == pytest.approx(0.0, abs=1e-6 * np.sum(s1))
+
+
+def test_frechet_distance_from_features_errors():
+  with pytest.raises(ValueError, match="n >= 2"):
+    dm.frechet_distance_features(np.zeros((1, 4)), np.zeros((5, 4)))
+  with pytest.raises(ValueError, match="same d"):
+    dm.frechet_distance_features(np.zeros((3, 4)), np.zeros((3, 5)))

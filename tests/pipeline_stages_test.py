@@ -1,5 +1,6 @@
 """Unit tests of the pipeline's pure stages: masking, align, merge, predictor, metrics."""
 
+import dataclasses
 import numpy as np
 import pytest
 import jax.numpy as jnp
@@ -66,15 +67,20 @@ def test_predictor_places_gaussians_on_the_pixel_rays():
   assert two.capacity == 2 * 24 * 32
 
 
-def test_to_world_moves_means_and_rotations():
-  """A camera-space scene rendered at identity == its world version rendered at the camera."""
-  cam = _camera(yaw=20.0)
+@pytest.mark.parametrize("sh_degree", [0, 1])
+def test_to_world_moves_means_and_rotations(sh_degree):
+  """A camera-space scene rendered at identity == its world version rendered at the camera
+  (with view-dependent colour: SH band 1 must turn with the scene)."""
+  cam = camera.translate(_camera(yaw=20.0), jnp.array([0.3, -0.1, 0.2]))
   rng = np.random.default_rng(3)
   n = 30
   scene = gs.make_scene(
       means=np.stack([rng.uniform(-1, 1, n), rng.uniform(-0.7, 0.7, n), rng.uniform(2, 4, n)], -1),
       quats=rng.normal(size=(n, 4)), scales=rng.uniform(0.05, 0.3, (n, 3)) * [1, 0.2, 1],
-      opacities=rng.uniform(0.3, 0.9, n), colors=rng.uniform(size=(n, 3)))
+      opacities=rng.uniform(0.3, 0.9, n), colors=rng.uniform(size=(n, 3)), sh_degree=sh_degree)
+  if sh_degree:
+    scene = dataclasses.replace(scene, sh=scene.sh.at[:, 1:].set(
+        jnp.asarray(rng.normal(scale=0.8, size=(n, 3, 3)), jnp.float32)))
   at_origin = camera.make_camera(fx=40.0, fy=40.0, cx=16.0, cy=12.0, width=32, height=24)
   want = rasterizer.render(scene, at_origin)
   got = rasterizer.render(merge.to_world(scene, cam), cam)

@@ -1,0 +1,95 @@
+r"""Evaluation on a folder in the Replica-20 layout (the paper's protocol, Table 1).
+
+  python experiments/evaluate.py --config configs/eval_replica20.py \
+      --config.data.root=/data/replica20 --workdir runs/eval_replica20
+  # methods and variants (see `variants` below and the README):
+  python experiments/evaluate.py --config configs/eval_replica20.py --workdir W \
+      --config.data.root=DIR --config.methods=flashdreamer,flash3d_only,step5
+  # one of 4 shards (an array job); then experiments/merge_results.py:
+  python experiments/evaluate.py ... --config.eval.shard_index=2 --config.eval.num_shards=4
+Every pipeline field is under `pipeline`, e.g. --config.pipeline.inpaint.backend=opencv_ns.
+"""
+
+import importlib.util
+import os
+
+import ml_collections
+
+
+def _default_config():
+  path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "default.py")
+  spec = importlib.util.spec_from_file_location("fd_jax_default_config", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module.get_config()
+
+
+def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
+  """The evaluation config; `variant` None or 'smoke' (3 scenes, short runs)."""
+  c = ml_collections.ConfigDict()
+  c.seed = 0
+
+  c.data = ml_collections.ConfigDict()
+  c.data.root = ""  # Folder in the Replica-20 layout (input/, gt/{angle}/).
+  c.data.scenes = ""  # Comma-separated scene ids; "" = every scene of the folder.
+  c.data.num_scenes = 0  # Keep the first N of those (0 = all).
+  c.data.synthetic = False  # Evaluate on fd_jax's synthetic suite instead (see eval_synthetic).
+  c.data.synthetic_count = 20
+  c.data.synthetic_first_seed = 100
+  c.data.synthetic_width = 600
+  c.data.synthetic_height = 340
+  c.data.synthetic_supersample = 3
+
+  # Methods to run, comma-separated names of `variants`.
+  c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d"
+  # name -> "kind" or "kind: pipeline.key=value; ..." (kinds: pipeline, flash3d_only,
+  # warp_inpaint_2d; keys are fields of `pipeline` below, values Python literals).
+  c.variants = ml_collections.ConfigDict()
+  v = c.variants
+  v.flashdreamer = "pipeline"
+  v.flash3d_only = "flash3d_only"
+  v.warp_inpaint_2d = "warp_inpaint_2d"
+  v.step5 = "pipeline: schedule.preset=outward5"  # 5 degree increments (12 merges)
+  v.no_optimise = "pipeline: optimise.enabled=False"  # merge without Adam
+  v.no_align = "pipeline: depth.align=False"
+  # Depth alignment matters when new-view depth has a scale error: a constant depth
+  # plane with and without the scale fit to the scene.
+  v.const_depth = "pipeline: depth.backend=constant"
+  v.const_depth_no_align = "pipeline: depth.backend=constant; depth.align=False"
+  v.inpaint_ns = "pipeline: inpaint.backend=opencv_ns"
+  v.inpaint_telea = "pipeline: inpaint.backend=opencv_telea"
+  # Prompt length (only diffusion inpainters read the prompt): a short fixed caption vs
+  # the dataset's caption mapping.
+  v.prompt_short = "pipeline: caption.backend=static; caption.prompt='a room'"
+  v.prompt_long = "pipeline: caption.backend=mapping"
+  v.published = ("pipeline: depth.align=False; mask.dilate_px=0; reproject.enabled=False; "
+                 "render.eps2d=0.3; optimise.frames_per_iter=0; optimise.final_iters=0")
+
+  c.eval = ml_collections.ConfigDict()
+  c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
+  c.eval.shard_index = 0  # This process evaluates scenes shard_index, +num_shards, ...
+  c.eval.num_shards = 1
+
+  c.metrics = ml_collections.ConfigDict()
+  # Features of FID/KID: inception_fid (needs the [metrics] extra), auto (inception_fid
+  # when installed, else none), or "" (none: FID/KID n/a).
+  c.metrics.fid_extractor = "inception_fid"
+  c.metrics.clip_model_path = ""  # Local CLIP ViT-B/32 (transformers); "" = CLIP n/a.
+  c.metrics.device = "cpu"
+  c.metrics.batch_size = 16
+
+  # The pipeline every `pipeline` method runs (configs/default.py), changed for evaluation:
+  c.pipeline = _default_config()
+  p = c.pipeline
+  p.input.crop_multiple = 1  # model the whole ground-truth frame (no centre crop)
+  p.caption.backend = "mapping"  # input/image_prompt_mapping.json of the dataset
+  p.output.turntable = False
+  if variant == "smoke":
+    c.data.num_scenes = 3
+    c.metrics.fid_extractor = "auto"
+    p.input.width, p.input.height = 128, 72
+    p.optimise.iters = 5
+    p.optimise.final_iters = 5
+  elif variant is not None:
+    raise ValueError(f"unknown config variant {variant!r}; use smoke")
+  return c

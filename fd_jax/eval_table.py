@@ -1,0 +1,207 @@
+"""The evaluation table: per-scene records (fd_jax.evaluation) -> table.json, table.md, plot.png.
+
+  table[method][angle] = {"fid", "kid", "kid_std", "clip", "psnr", "ssim", "psnr_hole",
+                          "n"}   (angle keys '-30', '+10', ...)
+  fid / kid: between the method's images and the ground truth over the n scenes at
+             that angle (features of `extractor`; None without features or with n < 2);
+  clip:      mean CLIP score over the scenes (None when no CLIP model was configured:
+             the markdown says n/a, never a number);
+  psnr, ssim: means over the scenes; psnr_hole: mean over the scenes whose view has a
+             hole (pixels the input-only scene R0 does not cover).
+With n of a few tens FID is biased upward (its bias falls like 1/n) and only
+comparable between rows of the same n: KID, unbiased, is given beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from fd_jax import distribution_metrics as dm
+from fd_jax import evaluation
+from fd_jax import io as io_lib
+from fd_jax.errors import UserError
+
+__all__ = ["METRICS", "load_records", "assemble", "write_table", "to_markdown", "plot"]
+
+METRICS = ("fid", "kid", "clip", "psnr", "ssim", "psnr_hole")
+_LOWER_IS_BETTER = {"fid", "kid"}
+_FORMAT = {"fid": "{:.1f}", "kid": "{:.4f}", "clip": "{:.3f}", "psnr": "{:.2f}",
+           "ssim": "{:.3f}", "psnr_hole": "{:.2f}"}
+
+
+def load_records(workdir: str, methods) -> dict:
+  """{method: {scene: record}} of every record on disk for `methods` (in that order)."""
+  out = {}
+  for m in methods:
+    folder = os.path.join(workdir, "records", m)
+    recs = {}
+    if os.path.isdir(folder):
+      for name in sorted(os.listdir(folder)):
+        if name.endswith(".json"):
+          with open(os.path.join(folder, name), encoding="utf-8") as f:
+            recs[name[:-len(".json")]] = json.load(f)
+    out[m] = recs
+  return out
+
+
+def _features(workdir, extractor, method, scenes, angle_index):
+  rows = []
+  for s in scenes:
+    path = evaluation.feature_path(workdir, extractor, method, s)
+    if not os.path.isfile(path):
+      return None
+    with np.load(path) as z:
+      rows.append(z["features"][angle_index])
+  return np.stack(rows)
+
+
+def _mean(values):
+  values = [v for v in values if v is not None and np.isfinite(v)]
+  return float(np.mean(values)) if values else None
+
+
+def assemble(workdir: str, methods, angles, *, extractor: str | None = "inception_fid",
+             allow_partial: bool = False) -> dict:
+  """The table of the records and features under `workdir` (see the module doc).
+
+  Every method must have a record for the same scenes, unless `allow_partial`
+  (then each method is scored on the scenes it has, and n says how many).
+  """
+  records = load_records(workdir, methods)
+  all_scenes = sorted(set().union(*[set(r) for r in records.values()]), key=lambda s: (len(s), s))
+  if not all_scenes:
+    raise UserError(f"no records under {os.path.join(workdir, 'records')} for methods "
+                    f"{', '.join(methods)}; run experiments/evaluate.py first")
+  if not allow_partial:
+    for m, recs in records.items():
+      missing = [s for s in all_scenes if s not in recs]
+      if missing:
+        raise UserError(f"method {m} has no record for scene(s) {', '.join(missing)} "
+                        "(a shard not run or not finished?); rerun those shards or pass "
+                        "--allow_partial")
+  table = {}
+  for m, recs in records.items():
+    scenes = [s for s in all_scenes if s in recs]
+    table[m] = {}
+    for i, a in enumerate(angles):
+      k = evaluation.angle_key(a)
+      rows = [recs[s]["angles"][k] for s in scenes if k in recs[s]["angles"]]
+      cell = {name: _mean([r.get(name) for r in rows]) for name in ("psnr", "ssim", "psnr_hole")}
+      cell["clip"] = _mean([r.get("clip") for r in rows])
+      cell["fid"] = cell["kid"] = cell["kid_std"] = None
+      cell["n"] = len(rows)
+      if extractor and len(scenes) >= 2:
+        fake = _features(workdir, extractor, m, scenes, i)
+        real = _features(workdir, extractor, "_gt", scenes, i)
+        if fake is not None and real is not None:
+          cell["fid"] = dm.frechet_distance_features(real, fake)
+          cell["kid"], cell["kid_std"] = dm.kid(real, fake)
+      table[m][k] = cell
+  return table
+
+
+def _fmt(metric, value):
+  return "n/a" if value is None else _FORMAT[metric].format(value)
+
+
+def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
+  """The paper's Table 1 layout (methods as rows, angles as column groups) + one table
+  per metric (methods x angles, the best value of each column in bold)."""
+  methods = list(table)
+  angles = list(next(iter(table.values())))
+  n = {table[m][a]["n"] for m in methods for a in angles}
+  lines = [f"Scenes per cell: n = {', '.join(str(x) for x in sorted(n))}. FID/KID features: "
+           f"{extractor or 'none'}. With n of a few tens FID is biased upward; compare rows "
+           "of the same n, and read KID beside it.", ""]
+  head = ["method"] + [f"{a}° {name.upper() if name != 'psnr_hole' else 'PSNR-hole'}"
+                       for a in angles for name in METRICS]
+  lines.append("| " + " | ".join(head) + " |")
+  lines.append("| --- |" + " ---: |" * (len(head) - 1))
+  for m in methods:
+    cells = [_fmt(name, table[m][a][name]) for a in angles for name in METRICS]
+    lines.append(f"| {m} | " + " | ".join(cells) + " |")
+  for name in METRICS:
+    better = "lower" if name in _LOWER_IS_BETTER else "higher"
+    lines += ["", f"**{name}** ({better} is better)", "",
+              "| method | " + " | ".join(f"{a}°" for a in angles) + " |",
+              "| --- |" + " ---: |" * len(angles)]
+    best = {}
+    for a in angles:
+      vals = [table[m][a][name] for m in methods if table[m][a][name] is not None]
+      if vals:
+        best[a] = min(vals) if name in _LOWER_IS_BETTER else max(vals)
+    for m in methods:
+      cells = []
+      for a in angles:
+        v = table[m][a][name]
+        s = _fmt(name, v)
+        cells.append(f"**{s}**" if v is not None and len(methods) > 1 and v == best.get(a) else s)
+      lines.append(f"| {m} | " + " | ".join(cells) + " |")
+  return "\n".join(lines) + "\n"
+
+
+# A colour-blind-safe palette (Okabe-Ito), cycled.
+_COLOURS = [(0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0),
+            (86, 180, 233), (0, 0, 0), (240, 228, 66)]
+
+
+def plot(table: dict, path: str) -> None:
+  """Each metric against angle (2 x 3 panels), one line per method, as a PNG."""
+  from PIL import Image, ImageDraw  # pylint: disable=g-import-not-at-top
+  methods = list(table)
+  angles = list(next(iter(table.values())))
+  xs = [float(a) for a in angles]
+  pw, ph, pad = 360, 250, 48
+  legend_h = 22 * ((len(methods) + 2) // 3) + 10
+  img = Image.new("RGB", (3 * pw, 2 * ph + legend_h), "white")
+  d = ImageDraw.Draw(img)
+  for idx, name in enumerate(METRICS):
+    ox, oy = (idx % 3) * pw, (idx // 3) * ph
+    x0, x1, y0, y1 = ox + pad, ox + pw - 14, oy + 26, oy + ph - 34
+    d.rectangle([x0, y0, x1, y1], outline=(120, 120, 120))
+    better = "lower" if name in _LOWER_IS_BETTER else "higher"
+    d.text((x0, oy + 8), f"{name} ({better} is better)", fill="black")
+    vals = [table[m][a][name] for m in methods for a in angles if table[m][a][name] is not None]
+    if not vals:
+      d.text((x0 + 10, (y0 + y1) // 2), "n/a", fill="black")
+      continue
+    lo, hi = min(vals), max(vals)
+    if hi - lo < 1e-9:
+      lo, hi = lo - 0.5, hi + 0.5
+    lo, hi = lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)
+    sx = lambda x: x0 + (x - min(xs)) / max(max(xs) - min(xs), 1e-9) * (x1 - x0)
+    sy = lambda y: y1 - (y - lo) / (hi - lo) * (y1 - y0)
+    for t in np.linspace(lo, hi, 4):
+      d.line([x0 - 3, sy(t), x0, sy(t)], fill="black")
+      d.text((ox + 2, sy(t) - 6), f"{t:.3g}", fill="black")
+    for x, a in zip(xs, angles):
+      d.line([sx(x), y1, sx(x), y1 + 3], fill="black")
+      d.text((sx(x) - 9, y1 + 6), f"{a}", fill="black")
+    for j, m in enumerate(methods):
+      colour = _COLOURS[j % len(_COLOURS)]
+      pts = [(sx(x), sy(table[m][a][name])) for x, a in zip(xs, angles)
+             if table[m][a][name] is not None]
+      if len(pts) > 1:
+        d.line(pts, fill=colour, width=2)
+      for px, py in pts:
+        d.ellipse([px - 3, py - 3, px + 3, py + 3], fill=colour)
+  d.text((pad, 2 * ph - 16), "yaw angle (degrees)", fill="black")
+  for j, m in enumerate(methods):
+    lx, ly = 20 + (j % 3) * pw, 2 * ph + 6 + 22 * (j // 3)
+    colour = _COLOURS[j % len(_COLOURS)]
+    d.line([lx, ly + 7, lx + 24, ly + 7], fill=colour, width=3)
+    d.text((lx + 30, ly), m, fill="black")
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  with io_lib.atomic_write(path) as f:
+    img.save(f, format="PNG")
+
+
+def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
+  """table.json, table.md and plot.png in `workdir`."""
+  io_lib.save_json(os.path.join(workdir, "table.json"), table)
+  with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
+    f.write(to_markdown(table, extractor=extractor))
+  plot(table, os.path.join(workdir, "plot.png"))

@@ -1,0 +1,441 @@
+"""The evaluation protocol: methods x scenes of a Replica-20-layout folder -> per-scene records.
+
+For every scene s and method m, the method turns the input view of s into an image at
+each evaluation angle a (yaw in degrees, -30..30 without 0), rendered at the
+ground-truth resolution with the dataset's camera (`inputs.dataset_camera`). Outputs,
+under the evaluation workdir W (each file written atomically; the record last, so a
+record means the (method, scene) is complete and a re-run skips it):
+
+  W/results/{m}/{a:+03d}/{s}.png           the method's image (what FID sees)
+  W/features/{extractor}/{m}/{s}.npz       features [angles, d] of those images
+  W/features/{extractor}/_gt/{s}.npz       features of the ground truth
+  W/records/{m}/{s}.json                   {"angles": {a: {psnr, ssim, psnr_hole,
+                                            hole_fraction, clip}}, "caption", "timing_s"}
+  W/runs/{m}/{s}/                          the pipeline's own workdir (pipeline methods)
+
+Method kinds (`Method.kind`):
+  pipeline         the full FlashDreamer loop (fd_jax.pipeline) with the method's config
+                   overrides; the final scene is rendered at each angle.
+  flash3d_only     the input-only scene R0 rendered at each angle; holes stay black.
+  warp_inpaint_2d  no 3D merge: R0's render at each angle with its hole inpainted
+                   directly (the pipeline's inpainter and prompt), angle by angle.
+The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
+`mask.alpha_threshold`), the same region for every method of a scene.
+`fd_jax.eval_table` turns the records into the table.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import numpy as np
+
+from fd_jax import backends
+from fd_jax import camera as camera_lib
+from fd_jax import inputs
+from fd_jax import io as io_lib
+from fd_jax import masking
+from fd_jax import metrics
+from fd_jax import pipeline
+from fd_jax import replica
+from fd_jax.errors import UserError
+
+__all__ = ["KINDS", "Method", "parse_method", "methods_from_config", "apply_overrides",
+           "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
+           "record_path", "result_path", "feature_path"]
+
+KINDS = ("pipeline", "flash3d_only", "warp_inpaint_2d")
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+  """A named way of producing the evaluation views: a kind plus pipeline overrides."""
+
+  name: str
+  kind: str
+  overrides: tuple[tuple[str, object], ...] = ()
+
+
+def parse_method(name: str, spec: str) -> Method:
+  """'kind' or 'kind: key=value; key=value' (values are Python literals or bare words)."""
+  kind, _, rest = str(spec).partition(":")
+  kind = kind.strip()
+  if kind not in KINDS:
+    raise UserError(f"method {name!r}: unknown kind {kind!r}; use one of {', '.join(KINDS)}")
+  overrides = []
+  for item in filter(None, (x.strip() for x in rest.split(";"))):
+    key, eq, value = item.partition("=")
+    if not eq or not key.strip():
+      raise UserError(f"method {name!r}: override {item!r} is not key=value")
+    try:
+      parsed = ast.literal_eval(value.strip())
+    except (ValueError, SyntaxError):
+      parsed = value.strip()  # a bare word such as opencv_ns
+    overrides.append((key.strip(), parsed))
+  return Method(name, kind, tuple(overrides))
+
+
+def methods_from_config(config) -> list[Method]:
+  """`config.methods` (comma-separated names) looked up in `config.variants`."""
+  names = [n.strip() for n in str(config.methods).split(",") if n.strip()]
+  if not names:
+    raise UserError("config.methods is empty; list methods, e.g. "
+                    "--config.methods=flashdreamer,flash3d_only")
+  if len(set(names)) != len(names):
+    raise UserError(f"config.methods lists a method twice: {config.methods}")
+  out = []
+  for n in names:
+    if n not in config.variants:
+      raise UserError(f"unknown method {n!r}; the config defines {', '.join(config.variants)}")
+    m = parse_method(n, config.variants[n])
+    apply_overrides(config.pipeline, m.overrides)  # checks every key now
+    out.append(m)
+  return out
+
+
+def apply_overrides(pipeline_config, overrides):
+  """A copy of `pipeline_config` with dotted-key overrides applied (types checked)."""
+  cfg = pipeline_config.copy_and_resolve_references()
+  with cfg.unlocked():
+    for key, value in overrides:
+      node, parts = cfg, key.split(".")
+      for p in parts[:-1]:
+        if p not in node:
+          raise UserError(f"override {key}: no config section {p!r}")
+        node = node[p]
+      if parts[-1] not in node:
+        raise UserError(f"override {key}: no such config field")
+      old = node[parts[-1]]
+      if isinstance(old, tuple) and isinstance(value, list):
+        value = tuple(value)
+      if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+      try:
+        node[parts[-1]] = value
+      except TypeError as e:
+        raise UserError(f"override {key}={value!r}: {e}") from None
+  return cfg
+
+
+def shard(items, index: int, num: int) -> list:
+  """Items index, index + num, ...: shards are disjoint and together cover `items`."""
+  if num < 1 or not 0 <= index < num:
+    raise UserError(f"eval.shard_index={index} must be in [0, eval.num_shards={num})")
+  return list(items)[index::num]
+
+
+def select_scenes(root: str, data_cfg) -> list[str]:
+  """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`."""
+  if not os.path.isdir(root):
+    raise UserError(f"data.root {root!r} is not a folder")
+  available = replica.scenes(root)
+  if not available:
+    raise UserError(f"{root} has no input/{{scene}}_4.jpg images: it is empty or not in the "
+                    "Replica-20 layout (see the README)")
+  wanted = [s.strip() for s in str(data_cfg.scenes).split(",") if s.strip()]
+  missing = [s for s in wanted if s not in available]
+  if missing:
+    raise UserError(f"scene(s) {', '.join(missing)} not in {root} (input/{{scene}}_4.jpg); "
+                    f"it has {', '.join(available)}")
+  out = wanted or available
+  if int(data_cfg.num_scenes) > 0:
+    out = out[:int(data_cfg.num_scenes)]
+  return out
+
+
+def angle_key(angle: float) -> str:
+  """'-30', '+10': the folder and table key of an angle."""
+  return f"{int(round(angle)):+03d}"
+
+
+def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, int]:
+  """Every input and ground-truth file of `scenes` exists and all share one size.
+
+  Reads only the image headers. Returns (width, height); raises UserError naming the
+  first bad file. `captions`: the caption mapping file is needed and must list them.
+  """
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  size, first = None, None
+  for s in scenes:
+    p = replica.paths(root, s)
+    files = [p["input"]] + [p["gt"][a] for a in angles]
+    for f in files:
+      if not os.path.isfile(f):
+        raise UserError(f"missing file {f} (scene {s}); every scene needs input/{s}_4.jpg and "
+                        f"gt/{{angle}}/{s}_{{k}}.jpg for the evaluation angles")
+      try:
+        with Image.open(f) as im:
+          wh = im.size
+      except OSError:
+        raise UserError(f"{f} is not a readable image") from None
+      if size is None:
+        size, first = wh, f
+      elif wh != size:
+        raise UserError(f"{f} is {wh[0]}x{wh[1]} but {first} is {size[0]}x{size[1]}; every "
+                        "input and ground-truth image must have one size")
+  if captions:
+    path = replica.paths(root, "")["captions"]
+    if not os.path.isfile(path):
+      raise UserError(f"caption mapping file {path} missing; add it or use "
+                      "--config.pipeline.caption.backend=static")
+    try:
+      with open(path, encoding="utf-8") as f:
+        mapping = json.load(f)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise UserError(f"caption mapping file {path} is not valid JSON: {e}") from None
+    lacking = [s for s in scenes if f"{s}_4.jpg" not in mapping]
+    if lacking:
+      raise UserError(f"{path} has no caption for {', '.join(f'{s}_4.jpg' for s in lacking)}")
+  return size
+
+
+def record_path(workdir, method, scene):
+  return os.path.join(workdir, "records", method, f"{scene}.json")
+
+
+def result_path(workdir, method, angle, scene):
+  return os.path.join(workdir, "results", method, angle_key(angle), f"{scene}.png")
+
+
+def feature_path(workdir, extractor, method, scene):
+  return os.path.join(workdir, "features", extractor, method, f"{scene}.npz")
+
+
+class SceneEvaluator:
+  """Runs methods on scenes of one dataset and writes their results and records.
+
+  `extractors`: {name: FeatureExtractor} for the distribution metrics (features of the
+  results and of the ground truth are saved for `eval_table`); `clip`: a
+  `features.CLIPEmbedder` or None (then records hold no clip score).
+  """
+
+  def __init__(self, root: str, workdir: str, angles, *, extractors=None, clip=None,
+               log=print):
+    self.root, self.workdir = root, workdir
+    self.angles = [float(a) for a in angles]
+    self.extractors = dict(extractors or {})
+    self.clip = clip
+    self.log = log
+    self._truth = {}
+    self._renderers = {}  # one per render settings: compiled functions are shared
+
+  # -- ground truth ---------------------------------------------------------------------
+
+  def truth(self, scene: str) -> np.ndarray:
+    """Ground-truth views [angles, H, W, 3] of a scene (cached for the last scene)."""
+    if scene not in self._truth:
+      p = replica.paths(self.root, scene)
+      self._truth = {scene: np.stack([io_lib.load_image(p["gt"][a]) for a in self.angles])}
+    return self._truth[scene]
+
+  def _save_truth_features(self, scene):
+    for name, extract in self.extractors.items():
+      path = feature_path(self.workdir, name, "_gt", scene)
+      if not os.path.isfile(path):
+        io_lib.save_npz(path, features=extract(self.truth(scene)),
+                        angles=np.asarray(self.angles))
+
+  # -- methods ------------------------------------------------------------------------
+
+  def _scene_config(self, pipeline_config, method, scene):
+    cfg = apply_overrides(pipeline_config, method.overrides)
+    with cfg.unlocked():
+      cfg.input.dataset, cfg.input.scene = self.root, str(scene)
+    return cfg
+
+  def _cameras(self, cfg, scene):
+    h, w = self.truth(scene).shape[1:3]
+    cam = inputs.dataset_camera(cfg.input, w, h)
+    return [camera_lib.rotate_yaw(cam, a) for a in self.angles]
+
+  def _initial(self, cfg, view):
+    scene0, _ = pipeline.initial_scene(cfg, view, pipeline.make_predictor(cfg))
+    return scene0
+
+  def run(self, pipeline_config, method: Method, scene: str, *, seed: int) -> dict:
+    """Evaluates one method on one scene (skipped when its record exists)."""
+    rec_path = record_path(self.workdir, method.name, scene)
+    if os.path.isfile(rec_path):
+      with open(rec_path, encoding="utf-8") as f:
+        return json.load(f)
+    t0 = time.perf_counter()
+    cfg = self._scene_config(pipeline_config, method, scene)
+    cams = self._cameras(cfg, scene)
+    settings = (cfg.render.tile_size, cfg.render.eps2d, cfg.render.capacity_margin,
+                tuple(cfg.render.background))
+    if settings not in self._renderers:
+      self._renderers[settings] = pipeline.Renderer(cfg)
+    renderer = self._renderers[settings]
+    if method.kind == "pipeline":
+      run_dir = os.path.join(self.workdir, "runs", method.name, scene)
+      done = pipeline.complete(cfg, run_dir, renderer=renderer)
+      final, view = done.scene, done.view
+      with open(os.path.join(run_dir, "caption.txt"), encoding="utf-8") as f:
+        caption = f.read().strip()
+      r0 = self._initial(cfg, view)
+    else:
+      view = inputs.load_input(cfg.input, [])
+      caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
+                                      cfg)(view.image, image_name=view.name)
+      r0 = self._initial(cfg, view)
+      final = None
+    inpainter = None
+    if method.kind == "warp_inpaint_2d":
+      inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend,
+                                        cfg)
+    images, holes = [], []
+    key = jax.random.PRNGKey(int(seed))
+    for i, cam in enumerate(cams):
+      out0 = renderer(r0, cam)
+      holes.append(~np.asarray(masking.coverage_mask(out0.alpha,
+                                                     threshold=cfg.mask.alpha_threshold)))
+      if method.kind == "pipeline":
+        image = renderer(final, cam).rgb
+      elif method.kind == "flash3d_only":
+        image = out0.rgb
+      else:
+        hole = np.asarray(masking.hole_mask(out0.alpha, threshold=cfg.mask.alpha_threshold,
+                                            dilate_px=cfg.mask.dilate_px))
+        s = int(jax.random.randint(jax.random.fold_in(key, i), (), 0, 2**31 - 1))
+        image = inpainter(out0.rgb, hole, prompt=caption, seed=s)
+      images.append(np.clip(np.asarray(image, np.float32), 0.0, 1.0))
+    images = np.stack(images)
+    # What is scored is what is saved: 8-bit images.
+    images = np.round(images * 255.0).astype(np.float32) / 255.0
+    record = self._score(scene, images, holes, caption)
+    record["caption"] = caption
+    record["kind"] = method.kind
+    if final is not None:
+      record["pipeline_timing_s"] = done.metrics["timing_s"]
+    for a, image in zip(self.angles, images):
+      io_lib.save_png(result_path(self.workdir, method.name, a, scene), image)
+    for name, extract in self.extractors.items():
+      io_lib.save_npz(feature_path(self.workdir, name, method.name, scene),
+                      features=extract(images), angles=np.asarray(self.angles))
+    self._save_truth_features(scene)
+    record["timing_s"] = round(time.perf_counter() - t0, 2)
+    io_lib.save_json(rec_path, record)
+    self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
+             + " ".join(f"{record['angles'][angle_key(a)]['psnr']:.2f}" for a in self.angles))
+    return record
+
+  def _score(self, scene, images, holes, caption) -> dict:
+    truth = self.truth(scene)
+    clip = None
+    if self.clip is not None:
+      from fd_jax import features  # pylint: disable=g-import-not-at-top
+      text = self.clip.text([caption])
+      clip = features.clip_score(self.clip(images), np.repeat(text, len(images), 0))
+    per_angle = {}
+    for i, a in enumerate(self.angles):
+      hole = holes[i]
+      entry = {
+          "psnr": float(metrics.psnr(images[i], truth[i])),
+          "ssim": float(metrics.ssim(images[i], truth[i])),
+          "psnr_hole": float(metrics.psnr(images[i], truth[i], hole)) if hole.any() else None,
+          "hole_fraction": float(hole.mean()),
+          "clip": None if clip is None else float(clip[i]),
+      }
+      per_angle[angle_key(a)] = entry
+    return {"angles": per_angle}
+
+
+# -- the whole evaluation ---------------------------------------------------------------
+
+
+def _extractors(metrics_cfg, log):
+  """({name: FeatureExtractor}, CLIPEmbedder or None) from `config.metrics`."""
+  from fd_jax import features  # pylint: disable=g-import-not-at-top
+  name = str(metrics_cfg.fid_extractor)
+  extractors = {}
+  if name == "auto":
+    try:
+      extractors["inception_fid"] = features.InceptionFID(device=metrics_cfg.device,
+                                                          batch_size=metrics_cfg.batch_size)
+    except UserError as e:
+      log(f"note: no FID/KID ({e})")
+  elif name == "inception_fid":
+    extractors[name] = features.InceptionFID(device=metrics_cfg.device,
+                                             batch_size=metrics_cfg.batch_size)
+  elif name:
+    raise UserError(f"unknown metrics.fid_extractor {name!r}; use inception_fid, auto or ''")
+  clip = None
+  if metrics_cfg.clip_model_path:
+    clip = features.CLIPEmbedder(metrics_cfg.clip_model_path, device=metrics_cfg.device)
+  return extractors, clip
+
+
+def dataset_root(config, workdir: str) -> str:
+  """`data.root`; for the synthetic suite, written there (default W/suite) if missing."""
+  d = config.data
+  if not d.synthetic:
+    if not d.root:
+      raise UserError("set --config.data.root=DIR (a folder in the Replica-20 layout)")
+    return d.root
+  root = d.root or os.path.join(workdir, "suite")
+  seeds = list(range(int(d.synthetic_first_seed),
+                     int(d.synthetic_first_seed) + int(d.synthetic_count)))
+  have = set(replica.scenes(root))
+  missing = [s for s in seeds if str(s) not in have]
+  if missing:
+    print(f"writing {len(missing)} synthetic scene(s) to {root} "
+          f"({d.synthetic_width}x{d.synthetic_height})", flush=True)
+    replica.write_synthetic_suite(root, seeds, width=int(d.synthetic_width),
+                                  height=int(d.synthetic_height),
+                                  supersample=int(d.synthetic_supersample), only=missing)
+  return root
+
+
+def run(config, workdir: str) -> dict | None:
+  """Evaluates `config.methods` on this shard's scenes; returns the table (one shard)
+  or None (several shards: assemble them with experiments/merge_results.py)."""
+  from fd_jax import eval_table  # pylint: disable=g-import-not-at-top
+  angles = [float(a) for a in config.eval.angles]
+  bad = [a for a in angles if a not in replica.ANGLES]
+  if bad or not angles:
+    raise UserError(f"eval.angles {tuple(config.eval.angles)} must be a non-empty subset of "
+                    f"the ground-truth angles {replica.ANGLES}")
+  methods = methods_from_config(config)
+  index, num = int(config.eval.shard_index), int(config.eval.num_shards)
+  shard([], index, num)  # checks the indices before any work
+  if os.path.exists(workdir) and not os.path.isdir(workdir):
+    raise UserError(f"workdir {workdir} exists and is not a folder")
+  root = dataset_root(config, workdir)
+  scenes = select_scenes(root, config.data)
+  mine = shard(scenes, index, num)
+  needs_captions = any(apply_overrides(config.pipeline, m.overrides).caption.backend == "mapping"
+                       and not apply_overrides(config.pipeline, m.overrides).caption.mapping_file
+                       for m in methods)
+  check_dataset(root, mine, angles, captions=needs_captions)
+  os.makedirs(workdir, exist_ok=True)
+  log_lines = []
+
+  def log(msg):
+    print(msg, flush=True)
+    log_lines.append(msg)
+
+  extractors, clip = _extractors(config.metrics, log)
+  io_lib.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
+                   json.loads(config.to_json_best_effort()))
+  log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
+      f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
+  evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip, log=log)
+  for s in mine:
+    for m in methods:
+      evaluator.run(config.pipeline, m, s, seed=int(config.seed))
+  with open(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"), "a", encoding="utf-8") as f:
+    f.write("\n".join(log_lines) + "\n")
+  if num > 1:
+    log(f"shard {index}/{num} done; when every shard is, run: python experiments/"
+        f"merge_results.py --workdir {workdir} --config <the same config>")
+    return None
+  extractor = next(iter(extractors), None)
+  table = eval_table.assemble(workdir, [m.name for m in methods], angles, extractor=extractor)
+  eval_table.write_table(workdir, table, extractor=extractor)
+  log(f"table: {os.path.join(workdir, 'table.md')}")
+  return table
