@@ -103,7 +103,9 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
 
   c.depth = ml_collections.ConfigDict()
   c.depth.backend = "rendered"  # New views: rendered, constant, file, transformers_depth.
-  c.depth.input_backend = "auto"  # Depth of I0: auto (given file or synthetic truth), constant.
+  # Depth of I0: auto (the given file or the synthetic / dataset truth; an error without),
+  # constant (that, else a plane at `constant`), model (always `depth.backend`'s estimate).
+  c.depth.input_backend = "auto"
   c.depth.constant = 3.0  # Metres, for the `constant` backend.
   c.depth.align = True  # Fit scale (and shift) of new depth to the scene on observed pixels.
   c.depth.align_shift = False

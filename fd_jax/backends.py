@@ -7,11 +7,15 @@ Seeds are plain ints derived from the run's PRNG key, so runs are reproducible.
 
 Registries map a config string to a factory `factory(config) -> backend`; an
 unknown name raises `ValueError` listing the known ones. Real-model backends
-(diffusion, VLMs, learned depth) register here from optional extras.
+(diffusion, VLMs, learned depth, PatchMatch) live in their own modules and need
+optional extras; they register here through `_lazy`, which imports the module only
+when the backend is built and turns a missing extra into a `UserError` naming it, so
+this module (and the core) never imports torch, diffusers or transformers.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
 import logging
 import os
@@ -158,7 +162,12 @@ class RenderedDepth:
     if rendered_depth is None or observed is None:
       raise UserError("depth.backend=rendered needs a scene render; use it for new views")
     del image
-    return complete_depth(np.asarray(rendered_depth, np.float32), np.asarray(observed, bool))
+    observed = np.asarray(observed, bool)
+    if not observed.any():
+      raise UserError("the scene renders nothing at this pose, so there is no depth to "
+                      "complete (depth.backend=rendered); check the predictor's output or "
+                      "use depth.backend=constant")
+    return complete_depth(np.asarray(rendered_depth, np.float32), observed)
 
 
 class ConstantDepth:
@@ -192,21 +201,45 @@ class FileDepth:
     return self.depth
 
 
+def _lazy(module: str, factory: str, *, key: str, name: str, extra: str,
+          needs: tuple[str, ...]) -> Callable:
+  """A factory that checks the extra, imports `fd_jax.<module>` and calls its `factory`."""
+
+  def make(config):
+    from fd_jax import torch_device  # pylint: disable=g-import-not-at-top
+    torch_device.require_extra(needs, extra=extra, what=f"{key}.backend={name}")
+    return getattr(importlib.import_module(f"fd_jax.{module}"), factory)(config)
+
+  return make
+
+
+_TORCH = ("torch", "transformers")
+
 CAPTIONERS: dict[str, Callable] = {
     "static": lambda c: StaticCaptioner(c.caption.prompt),
     # In the Replica-20 layout the mapping sits at input/image_prompt_mapping.json.
     "mapping": lambda c: MappingCaptioner(c.caption.mapping_file or (
         os.path.join(c.input.dataset, "input", "image_prompt_mapping.json")
         if c.input.dataset else "")),
+    "transformers_vlm": _lazy("vlm_caption", "make_vlm", key="caption",
+                              name="transformers_vlm", extra="vlm", needs=_TORCH),
 }
 INPAINTERS: dict[str, Callable] = {
     "opencv_telea": lambda c: OpenCVInpainter("telea", c.inpaint.radius),
     "opencv_ns": lambda c: OpenCVInpainter("ns", c.inpaint.radius),
+    "patchmatch": _lazy("patchmatch_inpaint", "make_patchmatch", key="inpaint",
+                        name="patchmatch", extra="patchmatch", needs=("patchmatch",)),
+    "sd2_inpaint": _lazy("diffusion_inpaint", "make_sd2", key="inpaint", name="sd2_inpaint",
+                         extra="diffusion", needs=_TORCH + ("diffusers",)),
+    "sdxl_inpaint": _lazy("diffusion_inpaint", "make_sdxl", key="inpaint",
+                          name="sdxl_inpaint", extra="diffusion", needs=_TORCH + ("diffusers",)),
 }
 DEPTH_ESTIMATORS: dict[str, Callable] = {
     "rendered": lambda c: RenderedDepth(),
     "constant": lambda c: ConstantDepth(c.depth.constant),
     "file": lambda c: FileDepth(c.input.depth, c.input.depth_png_scale),
+    "transformers_depth": _lazy("learned_depth", "make_depth", key="depth",
+                                name="transformers_depth", extra="depth", needs=_TORCH),
 }
 
 

@@ -24,7 +24,7 @@ from fd_jax import evaluation
 from fd_jax import io as io_lib
 from fd_jax.errors import UserError
 
-__all__ = ["METRICS", "load_records", "assemble", "write_table", "to_markdown", "plot"]
+__all__ = ["METRICS", "load_records", "expected_scenes", "assemble", "write_table", "to_markdown", "plot"]
 
 METRICS = ("fid", "kid", "clip", "psnr", "ssim", "psnr_hole")
 _LOWER_IS_BETTER = {"fid", "kid"}
@@ -63,15 +63,26 @@ def _mean(values):
   return float(np.mean(values)) if values else None
 
 
+def expected_scenes(workdir: str) -> list[str] | None:
+  """The scene list the evaluation's shards wrote to W/scenes.json (None if absent)."""
+  path = os.path.join(workdir, "scenes.json")
+  if not os.path.isfile(path):
+    return None
+  with open(path, encoding="utf-8") as f:
+    return [str(s) for s in json.load(f)["scenes"]]
+
+
 def assemble(workdir: str, methods, angles, *, extractor: str | None = "inception_fid",
              allow_partial: bool = False) -> dict:
   """The table of the records and features under `workdir` (see the module doc).
 
-  Every method must have a record for the same scenes, unless `allow_partial`
-  (then each method is scored on the scenes it has, and n says how many).
+  Every method must have a record for every scene of W/scenes.json (all shards' scenes)
+  and for the same scenes, unless `allow_partial` (then each method is scored on the
+  scenes it has, and n says how many).
   """
   records = load_records(workdir, methods)
-  all_scenes = sorted(set().union(*[set(r) for r in records.values()]), key=lambda s: (len(s), s))
+  all_scenes = set().union(*[set(r) for r in records.values()])
+  all_scenes = sorted(all_scenes | set(expected_scenes(workdir) or ()), key=lambda s: (len(s), s))
   if not all_scenes:
     raise UserError(f"no records under {os.path.join(workdir, 'records')} for methods "
                     f"{', '.join(methods)}; run experiments/evaluate.py first")

@@ -412,16 +412,18 @@ def run(config, workdir: str) -> dict | None:
                        and not apply_overrides(config.pipeline, m.overrides).caption.mapping_file
                        for m in methods)
   check_dataset(root, mine, angles, captions=needs_captions)
-  os.makedirs(workdir, exist_ok=True)
   log_lines = []
 
   def log(msg):
     print(msg, flush=True)
     log_lines.append(msg)
 
-  extractors, clip = _extractors(config.metrics, log)
+  extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
+  os.makedirs(workdir, exist_ok=True)
   io_lib.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
                    json.loads(config.to_json_best_effort()))
+  # Every shard writes the same list: the merger checks that each scene has a record.
+  io_lib.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
   evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip, log=log)

@@ -60,6 +60,13 @@ def validate_config(config) -> None:
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (PREDICTORS, "predictor", config.predictor.backend)):
     backends.check_backend_name(registry, kind, name)
+  if config.depth.input_backend not in ("auto", "constant", "model"):
+    raise UserError(f"depth.input_backend {config.depth.input_backend!r} is unknown; use auto, "
+                    "constant or model")
+  if config.depth.input_backend == "model" and config.depth.backend == "rendered":
+    raise UserError("depth.input_backend=model estimates I0's depth with depth.backend, which "
+                    "is 'rendered' (it needs a scene); set e.g. "
+                    "--config.depth.backend=transformers_depth")
   if not float(config.output.eval_backward) >= 0:
     raise UserError(f"output.eval_backward must be >= 0 metres, got {config.output.eval_backward}")
   if config.output.turntable_format not in ("mp4", "gif"):
@@ -186,9 +193,20 @@ def make_predictor(config):
   return PREDICTORS[config.predictor.backend](config)
 
 
-def initial_scene(config, view, predict):
-  """R0 in world coordinates and the depth of I0 it was placed on."""
-  depth0 = view.depth
+def initial_scene(config, view, predict, depth_backend=None):
+  """R0 in world coordinates and the depth of I0 it was placed on.
+
+  I0's depth: with `depth.input_backend=model` the depth backend's estimate (made from
+  the config when `depth_backend` is None), else the given / ground-truth depth, else
+  (`constant`) a plane at `depth.constant`.
+  """
+  if config.depth.input_backend == "model":
+    if depth_backend is None:
+      depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
+                                            config.depth.backend, config)
+    depth0 = np.asarray(depth_backend(view.image), np.float32)
+  else:
+    depth0 = view.depth
   if depth0 is None:
     depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
   return merge.to_world(predict(view.image, depth0, view.camera), view.camera), depth0
@@ -210,8 +228,9 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Compl
   t = time.perf_counter()
   view = inputs.load_input(config.input, _evaluation_poses(config, poses))
   if view.depth is None and config.depth.input_backend == "auto":
-    raise UserError("no depth for the input image: pass --config.input.depth=FILE or "
-                    "--config.depth.input_backend=constant")
+    raise UserError("no depth for the input image: pass --config.input.depth=FILE, "
+                    "--config.depth.input_backend=constant, or =model with a learned "
+                    "depth.backend")
   caption_backend = backends.make_backend(backends.CAPTIONERS, "caption",
                                           config.caption.backend, config)
   inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", config.inpaint.backend,
@@ -246,7 +265,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
 
   t = time.perf_counter()
   cam0 = view.camera
-  scene, depth0 = initial_scene(config, view, predict)
+  scene, depth0 = initial_scene(config, view, predict, depth_backend)
   per_pixel = scene.capacity // (cam0.width * cam0.height)  # Gaussians per pixel
   timing["predict"] = time.perf_counter() - t
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]

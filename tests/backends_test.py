@@ -207,6 +207,12 @@ def test_rendered_depth_needs_a_render():
     est(_random_image(), rendered_depth=np.ones((H, W), np.float32))
 
 
+def test_rendered_depth_of_an_empty_render_is_a_user_error():
+  with pytest.raises(UserError, match="renders nothing at this pose"):
+    backends.RenderedDepth()(_random_image(), rendered_depth=np.zeros((8, 8), np.float32),
+                             observed=np.zeros((8, 8), bool))
+
+
 def test_rendered_depth_completes_the_render():
   hole = _hole()
   rendered = np.where(hole, 0.0, 1.75).astype(np.float32)
@@ -253,9 +259,10 @@ def test_file_depth_reads_16_bit_png_in_units_of_png_scale(tmp_path):
 
 
 def test_registry_names():
-  assert set(backends.CAPTIONERS) == {"static", "mapping"}
-  assert set(backends.INPAINTERS) == {"opencv_telea", "opencv_ns"}
-  assert set(backends.DEPTH_ESTIMATORS) == {"rendered", "constant", "file"}
+  assert set(backends.CAPTIONERS) == {"static", "mapping", "transformers_vlm"}
+  assert set(backends.INPAINTERS) == {"opencv_telea", "opencv_ns", "patchmatch", "sd2_inpaint",
+                                      "sdxl_inpaint"}
+  assert set(backends.DEPTH_ESTIMATORS) == {"rendered", "constant", "file", "transformers_depth"}
 
 
 @pytest.mark.parametrize("registry, kind", [

@@ -120,3 +120,37 @@ def test_ssim_matches_skimage():
                                sigma=1.5, use_sample_covariance=False)
   # skimage averages over the full image with edge cropping of (win-1)/2 = 5 pixels, as we do.
   assert float(metrics.ssim(a, b)) == pytest.approx(want, abs=2e-3)
+
+
+def _default_config():
+  import importlib.util  # pylint: disable=g-import-not-at-top
+  import os  # pylint: disable=g-import-not-at-top
+  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs",
+                      "default.py")
+  spec = importlib.util.spec_from_file_location("default_cfg", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module.get_config("smoke")
+
+
+def test_initial_scene_depth_sources():
+  from fd_jax import inputs, pipeline  # pylint: disable=g-import-not-at-top
+  c = _default_config()
+  view = inputs.load_input(c.input, [])
+  predict = pipeline.make_predictor(c)
+  _, depth0 = pipeline.initial_scene(c, view, predict)
+  np.testing.assert_array_equal(depth0, view.depth)  # the synthetic room's true depth
+  with c.unlocked():
+    c.depth.input_backend, c.depth.backend, c.depth.constant = "model", "constant", 2.5
+  scene, depth0 = pipeline.initial_scene(c, view, predict)  # the backend's estimate wins
+  np.testing.assert_array_equal(depth0, np.full(view.depth.shape, 2.5, np.float32))
+  np.testing.assert_allclose(np.asarray(scene.means[:, 2]), 2.5, rtol=1e-6)
+  pipeline.validate_config(c)
+  with c.unlocked():
+    c.depth.backend = "rendered"
+  with pytest.raises(pipeline.UserError, match="input_backend=model .* needs a scene"):
+    pipeline.validate_config(c)
+  with c.unlocked():
+    c.depth.input_backend = "guess"
+  with pytest.raises(pipeline.UserError, match="input_backend 'guess' is unknown"):
+    pipeline.validate_config(c)

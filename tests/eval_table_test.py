@@ -1,0 +1,115 @@
+"""Assembling the table from per-scene records and features; markdown and plot."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fd_jax import distribution_metrics as dm
+from fd_jax import eval_table
+from fd_jax import evaluation
+from fd_jax import io as io_lib
+from fd_jax.errors import UserError
+
+ANGLES = [-10.0, 20.0]
+
+
+def _write(workdir, method, scene, psnr, clip=None, hole=True, feats=None):
+  rec = {"angles": {evaluation.angle_key(a): {
+      "psnr": psnr + i, "ssim": 0.5 + 0.1 * i, "psnr_hole": (psnr - 5 + i) if hole else None,
+      "hole_fraction": 0.2 if hole else 0.0, "clip": clip} for i, a in enumerate(ANGLES)}}
+  io_lib.save_json(evaluation.record_path(workdir, method, scene), rec)
+  if feats is not None:
+    io_lib.save_npz(evaluation.feature_path(workdir, "inception_fid", method, scene),
+                    features=feats, angles=np.asarray(ANGLES))
+
+
+def _fixture(tmp_path, with_features=True):
+  w = str(tmp_path)
+  rng = np.random.default_rng(0)
+  feats = {}
+  for s in ("1", "2", "3"):
+    for m in ("_gt", "a", "b"):
+      feats[m, s] = rng.normal(size=(len(ANGLES), 8)) + (0 if m == "_gt" else 1 if m == "a" else 3)
+      if with_features and m == "_gt":
+        io_lib.save_npz(evaluation.feature_path(w, "inception_fid", "_gt", s),
+                        features=feats[m, s], angles=np.asarray(ANGLES))
+  for s, base in (("1", 20.0), ("2", 22.0), ("3", 24.0)):
+    _write(w, "a", s, base, clip=0.25, hole=s != "3",
+           feats=feats["a", s] if with_features else None)
+    _write(w, "b", s, base - 4, feats=feats["b", s] if with_features else None)
+  return w, feats
+
+
+def test_assemble_means_counts_and_distribution_metrics(tmp_path):
+  w, feats = _fixture(tmp_path)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES)
+  assert list(t) == ["a", "b"] and list(t["a"]) == ["-10", "+20"]
+  a = t["a"]["+20"]
+  assert a["n"] == 3
+  assert a["psnr"] == pytest.approx(23.0) and a["ssim"] == pytest.approx(0.6)
+  assert a["psnr_hole"] == pytest.approx(np.mean([16.0, 18.0]))  # scene 3 has no hole
+  assert a["clip"] == pytest.approx(0.25) and t["b"]["+20"]["clip"] is None
+  real = np.stack([feats["_gt", s][1] for s in "123"])
+  fake = np.stack([feats["a", s][1] for s in "123"])
+  assert a["fid"] == pytest.approx(dm.frechet_distance_features(real, fake))
+  assert a["kid"] == pytest.approx(dm.kid(real, fake)[0])
+  assert t["b"]["+20"]["fid"] > a["fid"]  # b's features are further from the truth
+
+
+def test_assemble_without_features_gives_no_fid(tmp_path):
+  w, _ = _fixture(tmp_path, with_features=False)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES)
+  assert t["a"]["-10"]["fid"] is None and t["a"]["-10"]["kid"] is None
+  t = eval_table.assemble(w, ["a"], ANGLES, extractor=None)
+  assert t["a"]["-10"]["fid"] is None
+
+
+def test_a_missing_shard_is_named_unless_partial(tmp_path):
+  w, _ = _fixture(tmp_path)
+  os.remove(evaluation.record_path(w, "b", "2"))
+  with pytest.raises(UserError, match="method b has no record for scene\\(s\\) 2"):
+    eval_table.assemble(w, ["a", "b"], ANGLES)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES, allow_partial=True)
+  assert t["b"]["-10"]["n"] == 2 and t["a"]["-10"]["n"] == 3
+  with pytest.raises(UserError, match="no records"):
+    eval_table.assemble(w, ["zzz"], ANGLES)
+
+
+def test_markdown_layout_na_and_best_values(tmp_path):
+  w, _ = _fixture(tmp_path)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES)
+  md = eval_table.to_markdown(t)
+  lines = md.splitlines()
+  header = next(l for l in lines if l.startswith("| method | -10° FID"))
+  assert header.count("|") == 2 + 6 * len(ANGLES)  # angles as column groups of 6 metrics
+  row_b = next(l for l in lines if l.startswith("| b | "))
+  assert "n/a" in row_b  # no CLIP model: n/a, never a number
+  assert "n = 3" in md and "biased" in md
+  psnr = md[md.index("**psnr**"):]
+  assert "| a | **22.00** | **23.00** |" in psnr  # best of each column in bold
+  fid = md[md.index("**fid**"):]
+  assert "| a | **" in fid
+
+
+def test_write_table_files(tmp_path):
+  w, _ = _fixture(tmp_path)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES)
+  eval_table.write_table(w, t)
+  assert json.loads((tmp_path / "table.json").read_text())["a"]["+20"]["n"] == 3
+  assert (tmp_path / "table.md").read_text().startswith("Scenes per cell")
+  im = Image.open(tmp_path / "plot.png")
+  assert im.size[0] == 3 * 360 and im.size[1] > 2 * 250
+  colours = {tuple(c) for c in np.asarray(im.convert("RGB")).reshape(-1, 3)[::7]}
+  assert (0, 114, 178) in colours and (213, 94, 0) in colours  # one line per method
+  assert not [p for p in os.listdir(w) if p.startswith(".tmp")]
+
+
+def test_scenes_json_names_the_scenes_no_method_has_yet(tmp_path):
+  w, _ = _fixture(tmp_path)
+  io_lib.save_json(os.path.join(w, "scenes.json"), {"root": "x", "scenes": ["1", "2", "3", "4"]})
+  with pytest.raises(UserError, match="method a has no record for scene\\(s\\) 4"):
+    eval_table.assemble(w, ["a", "b"], ANGLES)
+  assert eval_table.assemble(w, ["a", "b"], ANGLES, allow_partial=True)["a"]["-10"]["n"] == 3

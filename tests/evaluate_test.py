@@ -1,0 +1,132 @@
+"""experiments/evaluate.py and merge_results.py end to end: outputs, shards, bad data."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fd_jax import replica
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EVALUATE = os.path.join(ROOT, "experiments", "evaluate.py")
+MERGE = os.path.join(ROOT, "experiments", "merge_results.py")
+CONFIG = f"{ROOT}/configs/eval_replica20.py:smoke"
+FAST = ["--config.pipeline.input.width=64", "--config.pipeline.input.height=36",
+        "--config.eval.angles=(-10,20)", "--config.metrics.fid_extractor=auto"]
+
+
+def _run(program, *args):
+  cmd = [sys.executable, program, f"--config={CONFIG}", *args]
+  return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+  root = tmp_path_factory.mktemp("replica")
+  replica.write_synthetic_suite(str(root), [7, 8, 9], width=120, height=68, supersample=1)
+  return root
+
+
+@pytest.mark.slow
+def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
+  w = tmp_path / "eval"
+  proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}", "--config.data.scenes=7",
+              "--config.methods=flashdreamer,flash3d_only",
+              "--config.pipeline.schedule.angles=(20,-10)", *FAST)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  for m in ("flashdreamer", "flash3d_only"):
+    for a in ("-10", "+20"):
+      assert Image.open(w / "results" / m / a / "7.png").size == (120, 68)
+  assert (w / "runs" / "flashdreamer" / "7" / "scene.ply").is_file()
+  table = json.loads((w / "table.json").read_text())
+  cell = table["flashdreamer"]["+20"]
+  assert cell["n"] == 1 and cell["fid"] is None  # FID needs 2 scenes or more
+  assert cell["clip"] is None  # no CLIP model configured
+  # The full pipeline fills what R0 leaves black: better in the hole.
+  assert cell["psnr_hole"] > table["flash3d_only"]["+20"]["psnr_hole"] + 3
+  record = json.loads((w / "records" / "flashdreamer" / "7.json").read_text())
+  assert record["kind"] == "pipeline" and record["timing_s"] > 0
+  md = (w / "table.md").read_text()
+  assert "| flashdreamer |" in md and "n/a" in md
+  assert (w / "plot.png").is_file()
+
+
+@pytest.mark.slow
+def test_shards_merge_to_the_single_run_table(data, tmp_path):
+  methods = "--config.methods=flash3d_only,warp_inpaint_2d"
+  single, sharded = tmp_path / "single", tmp_path / "sharded"
+  proc = _run(EVALUATE, f"--workdir={single}", f"--config.data.root={data}", methods, *FAST)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  for i in range(2):
+    proc = _run(EVALUATE, f"--workdir={sharded}", f"--config.data.root={data}", methods,
+                f"--config.eval.shard_index={i}", "--config.eval.num_shards=2", *FAST)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "merge_results" in proc.stdout
+    assert not (sharded / "table.json").exists()
+    if i == 0:  # a missing shard is named by the merger
+      proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
+      assert proc.returncode == 2 and "has no record for scene(s) 8" in proc.stderr
+      assert "Traceback" not in proc.stderr
+  assert sorted(os.listdir(sharded / "records" / "flash3d_only")) == ["7.json", "8.json", "9.json"]
+  proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  a = json.loads((single / "table.json").read_text())
+  b = json.loads((sharded / "table.json").read_text())
+  assert a.keys() == b.keys()
+  for m in a:
+    for angle in a[m]:
+      for k, v in a[m][angle].items():
+        if v is None:
+          assert b[m][angle][k] is None
+        else:
+          assert b[m][angle][k] == pytest.approx(v, rel=1e-6), (m, angle, k)
+  assert a["warp_inpaint_2d"]["-10"]["n"] == 3
+
+
+def _copy_layout(src, dst):
+  import shutil  # pylint: disable=g-import-not-at-top
+  shutil.copytree(src, dst)
+  return dst
+
+
+@pytest.mark.parametrize("damage,message", [
+    ("missing_gt", "missing file {root}/gt/20/8_6.jpg (scene 8)"),
+    ("size", "{root}/gt/-10/9_3.jpg is 50x30 but"),
+    ("empty", "empty or not in the Replica-20 layout"),
+    ("no_root", "is not a folder"),
+])
+def test_bad_data_is_one_line_and_writes_nothing(data, tmp_path, damage, message):
+  root = tmp_path / "data"
+  if damage == "empty":
+    (root / "input").mkdir(parents=True)
+  elif damage != "no_root":
+    _copy_layout(data, root)
+    if damage == "missing_gt":
+      os.remove(root / "gt" / "20" / "8_6.jpg")
+    else:
+      Image.fromarray(np.zeros((30, 50, 3), np.uint8)).save(root / "gt" / "-10" / "9_3.jpg")
+  w = tmp_path / "eval"
+  proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={root}", *FAST)
+  assert proc.returncode == 2
+  lines = proc.stderr.strip().splitlines()
+  assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+  assert message.format(root=root) in lines[0]
+  assert not w.exists()
+
+
+def test_bad_config_values_are_one_line_errors(data, tmp_path):
+  for args, message in [
+      (["--config.eval.angles=(15,)"], "subset of the ground-truth angles"),
+      (["--config.eval.shard_index=3", "--config.eval.num_shards=2"], "shard_index=3"),
+      (["--config.methods=flashdreamer,nerf"], "unknown method 'nerf'"),
+      (["--config.metrics.fid_extractor=vgg"], "unknown metrics.fid_extractor"),
+  ]:
+    proc = _run(EVALUATE, f"--workdir={tmp_path / 'w'}", f"--config.data.root={data}", *args)
+    assert proc.returncode == 2, (args, proc.stderr[-2000:])
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert message in proc.stderr, proc.stderr
+    assert not (tmp_path / "w").exists()

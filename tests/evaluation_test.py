@@ -1,0 +1,201 @@
+"""The evaluation protocol's pieces: methods, overrides, shards, dataset checks, records."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fd_jax import evaluation
+from fd_jax import replica
+from fd_jax.errors import UserError
+
+
+def _eval_config(variant=None):
+  import importlib.util  # pylint: disable=g-import-not-at-top
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  spec = importlib.util.spec_from_file_location("eval_cfg", os.path.join(root, "configs",
+                                                                         "eval_synthetic.py"))
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module.get_config(variant)
+
+
+def test_parse_method_kinds_and_overrides():
+  m = evaluation.parse_method("x", "pipeline: depth.align=False; schedule.preset=outward5;"
+                              " caption.prompt='a big room'; schedule.angles=(10, -10)")
+  assert m.kind == "pipeline"
+  assert m.overrides == (("depth.align", False), ("schedule.preset", "outward5"),
+                         ("caption.prompt", "a big room"), ("schedule.angles", (10, -10)))
+  assert evaluation.parse_method("b", "flash3d_only") == evaluation.Method("b", "flash3d_only")
+  with pytest.raises(UserError, match="unknown kind 'nerf'"):
+    evaluation.parse_method("n", "nerf")
+  with pytest.raises(UserError, match="not key=value"):
+    evaluation.parse_method("n", "pipeline: depth.align")
+
+
+def test_every_configured_variant_applies_to_the_pipeline_config():
+  c = _eval_config()
+  with c.unlocked():
+    c.methods = ",".join(c.variants)
+  methods = evaluation.methods_from_config(c)
+  assert [m.name for m in methods] == list(c.variants)
+  step5 = next(m for m in methods if m.name == "step5")
+  cfg = evaluation.apply_overrides(c.pipeline, step5.overrides)
+  assert cfg.schedule.preset == "outward5" and c.pipeline.schedule.preset == ""  # a copy
+  cfg = evaluation.apply_overrides(c.pipeline, [("optimise.lr_means", 1)])  # int -> float
+  assert cfg.optimise.lr_means == 1.0 and isinstance(cfg.optimise.lr_means, float)
+
+
+@pytest.mark.parametrize("methods,match", [
+    ("", "empty"), ("flashdreamer,flashdreamer", "twice"), ("mine", "unknown method 'mine'")])
+def test_bad_method_lists(methods, match):
+  c = _eval_config()
+  with c.unlocked():
+    c.methods = methods
+  with pytest.raises(UserError, match=match):
+    evaluation.methods_from_config(c)
+
+
+def test_bad_overrides_name_the_key():
+  c = _eval_config()
+  with pytest.raises(UserError, match="no config section 'nope'"):
+    evaluation.apply_overrides(c.pipeline, [("nope.x", 1)])
+  with pytest.raises(UserError, match="depth.nope: no such config field"):
+    evaluation.apply_overrides(c.pipeline, [("depth.nope", 1)])
+  with pytest.raises(UserError, match="depth.align="):
+    evaluation.apply_overrides(c.pipeline, [("depth.align", "yes")])
+
+
+def test_shards_are_disjoint_and_cover_the_scenes():
+  scenes = [str(i) for i in range(11)]
+  parts = [evaluation.shard(scenes, i, 4) for i in range(4)]
+  assert sorted(sum(parts, []), key=int) == scenes
+  assert all(not set(a) & set(b) for i, a in enumerate(parts) for b in parts[i + 1:])
+  assert evaluation.shard(scenes, 0, 1) == scenes
+  for bad in [(4, 4), (-1, 2), (0, 0)]:
+    with pytest.raises(UserError, match="shard_index"):
+      evaluation.shard(scenes, *bad)
+
+
+def test_angle_keys():
+  assert [evaluation.angle_key(a) for a in (-30, -5.0, 10, 30.0)] == ["-30", "-05", "+10", "+30"]
+
+
+def _layout(root, scenes=("1", "2"), size=(40, 24), angles=replica.ANGLES):
+  rng = np.random.default_rng(0)
+  for s in scenes:
+    paths = replica.paths(str(root), s)
+    for p in [paths["input"]] + [paths["gt"][a] for a in angles]:
+      os.makedirs(os.path.dirname(p), exist_ok=True)
+      Image.fromarray(rng.integers(0, 255, (size[1], size[0], 3), np.uint8)).save(p)
+  captions = {f"{s}_4.jpg": f"room {s}" for s in scenes}
+  (root / "input" / "image_prompt_mapping.json").write_text(json.dumps(captions))
+
+
+class _Data:
+  scenes = ""
+  num_scenes = 0
+
+
+def test_select_scenes(tmp_path):
+  _layout(tmp_path, scenes=("3", "10", "2"))
+  d = _Data()
+  assert evaluation.select_scenes(str(tmp_path), d) == ["2", "3", "10"]
+  d.scenes = "10, 3"
+  assert evaluation.select_scenes(str(tmp_path), d) == ["10", "3"]
+  d.num_scenes = 1
+  assert evaluation.select_scenes(str(tmp_path), d) == ["10"]
+  d.scenes = "4"
+  with pytest.raises(UserError, match="scene\\(s\\) 4 not in"):
+    evaluation.select_scenes(str(tmp_path), d)
+
+
+def test_select_scenes_of_an_empty_or_missing_folder(tmp_path):
+  with pytest.raises(UserError, match="is not a folder"):
+    evaluation.select_scenes(str(tmp_path / "nope"), _Data())
+  (tmp_path / "input").mkdir()
+  with pytest.raises(UserError, match="empty or not in the Replica-20 layout"):
+    evaluation.select_scenes(str(tmp_path), _Data())
+
+
+def test_check_dataset_accepts_a_complete_layout(tmp_path):
+  _layout(tmp_path)
+  assert evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES,
+                                  captions=True) == (40, 24)
+
+
+def test_check_dataset_names_a_missing_ground_truth_file(tmp_path):
+  _layout(tmp_path)
+  missing = replica.paths(str(tmp_path), "2")["gt"][20.0]
+  os.remove(missing)
+  with pytest.raises(UserError, match=f"missing file {missing} \\(scene 2\\)"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=False)
+  # Angles that are not evaluated need no file.
+  evaluation.check_dataset(str(tmp_path), ["1", "2"], [-30.0, 10.0], captions=False)
+
+
+def test_check_dataset_names_a_size_mismatch_and_an_unreadable_image(tmp_path):
+  _layout(tmp_path)
+  bad = replica.paths(str(tmp_path), "2")["gt"][-10.0]
+  Image.new("RGB", (41, 24)).save(bad, format="JPEG")
+  with pytest.raises(UserError, match=f"{bad} is 41x24 but .* is 40x24"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=False)
+  with open(bad, "wb") as f:
+    f.write(b"not an image")
+  with pytest.raises(UserError, match=f"{bad} is not a readable image"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=False)
+
+
+def test_check_dataset_captions(tmp_path):
+  _layout(tmp_path)
+  mapping = tmp_path / "input" / "image_prompt_mapping.json"
+  mapping.write_text(json.dumps({"1_4.jpg": "a room"}))
+  with pytest.raises(UserError, match="no caption for 2_4.jpg"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=True)
+  mapping.write_text("{not json")
+  with pytest.raises(UserError, match="not valid JSON"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=True)
+  mapping.unlink()
+  with pytest.raises(UserError, match="caption mapping file .* missing"):
+    evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=True)
+
+
+def test_baselines_on_a_tiny_scene(tmp_path):
+  # flash3d_only and warp_inpaint_2d end to end on one small synthetic scene: images at
+  # the ground-truth size, the hole black for flash3d_only and filled by the 2-D baseline.
+  data = tmp_path / "data"
+  replica.write_synthetic_suite(str(data), [5], width=120, height=68, supersample=1)
+  c = _eval_config("smoke")
+  with c.unlocked():
+    c.pipeline.input.width, c.pipeline.input.height = 64, 36
+  ev = evaluation.SceneEvaluator(str(data), str(tmp_path / "w"), [-30.0, 20.0],
+                                 log=lambda m: None)
+  recs = {}
+  for name in ("flash3d_only", "warp_inpaint_2d"):
+    m = evaluation.parse_method(name, name)
+    recs[name] = ev.run(c.pipeline, m, "5", seed=0)
+    for a in (-30.0, 20.0):
+      path = evaluation.result_path(str(tmp_path / "w"), name, a, "5")
+      assert Image.open(path).size == (120, 68)
+  only = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "flash3d_only",
+                                                      -30.0, "5")))
+  warp = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "warp_inpaint_2d",
+                                                      -30.0, "5")))
+  hole_frac = recs["flash3d_only"]["angles"]["-30"]["hole_fraction"]
+  assert 0.15 < hole_frac < 0.6  # the left part of a -30 degree view is unseen
+  assert (only.max(-1) == 0).mean() > 0.5 * hole_frac  # left black
+  assert (warp.max(-1) == 0).mean() < 0.01  # filled
+  for name in recs:
+    r = recs[name]["angles"]["-30"]
+    assert np.isfinite(r["psnr"]) and -1 <= r["ssim"] <= 1 and r["clip"] is None
+  assert (recs["warp_inpaint_2d"]["angles"]["-30"]["psnr_hole"]
+          > recs["flash3d_only"]["angles"]["-30"]["psnr_hole"] + 3)
+  assert recs["flash3d_only"]["caption"] == json.loads(
+      (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
+  # A record makes a re-run skip the work.
+  mtime = os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only", "5"))
+  ev.run(c.pipeline, evaluation.parse_method("flash3d_only", "flash3d_only"), "5", seed=0)
+  assert os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only",
+                                                 "5")) == mtime
