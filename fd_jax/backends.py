@@ -41,6 +41,7 @@ __all__ = [
     "INPAINTERS",
     "DEPTH_ESTIMATORS",
     "check_backend_name",
+    "inpaint_arguments",
     "make_backend",
     "complete_depth",
 ]
@@ -108,6 +109,15 @@ class MappingCaptioner:
 # --- inpainters -----------------------------------------------------------------------
 
 
+def inpaint_arguments(image, mask) -> tuple[np.ndarray, np.ndarray]:
+  """(image float32 [H, W, 3], mask bool [H, W]) checked; a ValueError names the shapes."""
+  image = np.asarray(image, np.float32)
+  mask = np.asarray(mask, bool)
+  if image.ndim != 3 or image.shape[2] != 3 or mask.shape != image.shape[:2]:
+    raise ValueError(f"need image [H, W, 3] and mask [H, W], got {image.shape}, {mask.shape}")
+  return image, mask
+
+
 class OpenCVInpainter:
   """cv2.inpaint (Telea's fast marching or Navier-Stokes); prompt and seed unused.
 
@@ -120,9 +130,9 @@ class OpenCVInpainter:
 
   def __call__(self, image, mask, *, prompt="", seed=0):
     del prompt, seed
-    mask = np.asarray(mask, bool)
+    image, mask = inpaint_arguments(image, mask)
     if not mask.any():
-      return np.asarray(image, np.float32).copy()
+      return image.copy()
     if mask.all():  # Nothing to propagate from: a neutral grey.
       return np.full(image.shape, 0.5, np.float32)
     out = cv2.inpaint(io_lib.to_uint8(image), mask.astype(np.uint8) * 255, self.radius, self.flag)

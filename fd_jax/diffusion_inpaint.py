@@ -35,6 +35,7 @@ import re
 import cv2
 import numpy as np
 
+from fd_jax import backends
 from fd_jax import torch_device
 from fd_jax.errors import UserError
 
@@ -247,10 +248,7 @@ class DiffusionInpainter:
 
   def __call__(self, image, mask, *, prompt: str, seed: int):
     import torch  # pylint: disable=g-import-not-at-top
-    image = np.asarray(image, np.float32)
-    mask = np.asarray(mask, bool)
-    if image.ndim != 3 or image.shape[2] != 3 or mask.shape != image.shape[:2]:
-      raise ValueError(f"need image [H, W, 3] and mask [H, W], got {image.shape}, {mask.shape}")
+    image, mask = backends.inpaint_arguments(image, mask)
     if not mask.any():
       return image.copy()
     h, w = mask.shape

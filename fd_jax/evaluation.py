@@ -131,12 +131,7 @@ def shard(items, index: int, num: int) -> list:
 
 def select_scenes(root: str, data_cfg) -> list[str]:
   """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`."""
-  if not os.path.isdir(root):
-    raise UserError(f"data.root {root!r} is not a folder")
-  available = replica.scenes(root)
-  if not available:
-    raise UserError(f"{root} has no input/{{scene}}_4.jpg images: it is empty or not in the "
-                    "Replica-20 layout (see the README)")
+  available = replica.require_scenes(root, "data.root")
   wanted = [s.strip() for s in str(data_cfg.scenes).split(",") if s.strip()]
   missing = [s for s in wanted if s not in available]
   if missing:

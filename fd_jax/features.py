@@ -132,15 +132,12 @@ class CLIPEmbedder:
     except ImportError:
       raise UserError("the clip extractor needs transformers (the [metrics] extra): "
                       "pip install -e '.[metrics]'") from None
+    from fd_jax import torch_device  # pylint: disable=g-import-not-at-top
     self._torch = torch
     self.device = device
-    try:
-      self.model = transformers.CLIPModel.from_pretrained(model_path, local_files_only=True)
-      self.processor = transformers.CLIPProcessor.from_pretrained(model_path,
-                                                                  local_files_only=True)
-    except (OSError, ValueError) as e:
-      first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-      raise UserError(f"cannot load a CLIP model from {model_path}: {first}") from None
+    self.processor, self.model = torch_device.load_pretrained(
+        model_path, what="a CLIP model", processor_cls=transformers.CLIPProcessor,
+        model_cls=transformers.CLIPModel)
     self.model.eval().to(device)
     self.max_tokens = int(self.model.config.text_config.max_position_embeddings)
 

@@ -120,12 +120,7 @@ def dataset_camera(cfg, width: int, height: int) -> camera_lib.Camera:
 
 def _dataset_input(cfg, poses) -> InputView:
   root = cfg.dataset
-  if not os.path.isdir(root):
-    raise UserError(f"input.dataset {root!r} is not a folder")
-  scenes = replica.scenes(root)
-  if not scenes:
-    raise UserError(f"{root} has no input/{{scene}}_4.jpg images; it is not in the "
-                    "Replica-20 layout (see the README)")
+  scenes = replica.require_scenes(root, "input.dataset")
   scene = str(cfg.scene)
   if not scene:
     raise UserError(f"input.dataset needs --config.input.scene=ID; {root} has scenes "

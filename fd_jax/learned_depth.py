@@ -137,14 +137,9 @@ class LearnedDepth:
 def _load(path, dtype, device):
   from transformers import AutoImageProcessor  # pylint: disable=g-import-not-at-top
   from transformers import AutoModelForDepthEstimation  # pylint: disable=g-import-not-at-top
-  try:
-    with torch_device.offline_hub():
-      processor = AutoImageProcessor.from_pretrained(path, local_files_only=True)
-      model = AutoModelForDepthEstimation.from_pretrained(path, dtype=dtype,
-                                                          local_files_only=True)
-  except (OSError, ValueError, KeyError) as e:
-    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    raise UserError(f"cannot load a depth-estimation model from {path}: {first}") from None
+  processor, model = torch_device.load_pretrained(
+      path, what="a depth-estimation model", processor_cls=AutoImageProcessor,
+      model_cls=AutoModelForDepthEstimation, dtype=dtype)
   return processor, model.to(device).eval()
 
 

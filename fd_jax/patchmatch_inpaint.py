@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fd_jax import backends
 from fd_jax.errors import UserError
 
 __all__ = ["PatchMatchInpainter", "make_patchmatch"]
@@ -38,10 +39,7 @@ class PatchMatchInpainter:
 
   def __call__(self, image, mask, *, prompt="", seed=0):
     del prompt
-    image = np.asarray(image, np.float32)
-    mask = np.asarray(mask, bool)
-    if image.ndim != 3 or image.shape[2] != 3 or mask.shape != image.shape[:2]:
-      raise ValueError(f"need image [H, W, 3] and mask [H, W], got {image.shape}, {mask.shape}")
+    image, mask = backends.inpaint_arguments(image, mask)
     if not mask.any():
       return image.copy()
     if mask.all():  # nothing to copy from: a neutral grey, like the OpenCV backends

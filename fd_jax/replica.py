@@ -25,6 +25,7 @@ from fd_jax import io as io_lib
 from fd_jax import synthetic
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
+           "require_scenes",
            "write_synthetic_suite"]
 
 SIZE = (1200, 680)  # width, height
@@ -45,6 +46,19 @@ def paths(root: str, scene: str) -> dict:
   return {"input": os.path.join(root, "input", f"{scene}_4.jpg"), "gt": gt,
           "captions": os.path.join(root, "input", "image_prompt_mapping.json"),
           "depth": os.path.join(root, "depth", f"{scene}_4.npy")}
+
+
+def require_scenes(root: str, what: str) -> list[str]:
+  """`scenes(root)`, or a UserError naming `what` (the config field) when `root` is not
+  a folder or holds no scene."""
+  from fd_jax.errors import UserError  # pylint: disable=g-import-not-at-top
+  if not os.path.isdir(root):
+    raise UserError(f"{what} {root!r} is not a folder")
+  found = scenes(root)
+  if not found:
+    raise UserError(f"{root} has no input/{{scene}}_4.jpg images: it is empty or not in the "
+                    "Replica-20 layout (see the README)")
+  return found
 
 
 def scenes(root: str) -> list[str]:

@@ -146,6 +146,19 @@ def offline_hub():
       hub_constants.HF_HUB_OFFLINE = saved_const
 
 
+def load_pretrained(path: str, *, what: str, processor_cls, model_cls, **model_kwargs):
+  """(processor, model) from a local folder, offline; a load failure is a UserError
+  that names `what` and the folder, with the library's first line of explanation."""
+  try:
+    with offline_hub():
+      processor = processor_cls.from_pretrained(path, local_files_only=True)
+      model = model_cls.from_pretrained(path, local_files_only=True, **model_kwargs)
+  except (OSError, ValueError, KeyError) as e:
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    raise UserError(f"cannot load {what} from {path}: {first}") from None
+  return processor, model
+
+
 def torch_generator(seed: int, device: str):
   """A torch.Generator on `device` seeded with `seed` (taken modulo 2**63)."""
   import torch  # pylint: disable=g-import-not-at-top

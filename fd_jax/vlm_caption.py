@@ -114,14 +114,9 @@ class VLMCaptioner:
 def _load(path, dtype, device):
   from transformers import AutoModelForImageTextToText  # pylint: disable=g-import-not-at-top
   from transformers import AutoProcessor  # pylint: disable=g-import-not-at-top
-  try:
-    with torch_device.offline_hub():
-      processor = AutoProcessor.from_pretrained(path, local_files_only=True)
-      model = AutoModelForImageTextToText.from_pretrained(path, dtype=dtype,
-                                                          local_files_only=True)
-  except (OSError, ValueError, KeyError) as e:
-    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    raise UserError(f"cannot load an image-text-to-text model from {path}: {first}") from None
+  processor, model = torch_device.load_pretrained(
+      path, what="an image-text-to-text model", processor_cls=AutoProcessor,
+      model_cls=AutoModelForImageTextToText, dtype=dtype)
   if not hasattr(processor, "apply_chat_template") or not hasattr(processor, "tokenizer"):
     raise UserError(f"{path} has no multimodal processor (processor_config.json / "
                     f"preprocessor_config.json + tokenizer); found {type(processor).__name__}")
