@@ -59,7 +59,9 @@ def test_replica_layout_run_with_a_backward_pose(tmp_path):
   assert np.isfinite(metrics["angles"]["-10"]["psnr"])  # ground truth from gt/-10/2_3.jpg
   assert "psnr" not in metrics["angles"]["back0.2"]  # the layout has no backward views
   assert metrics["angles"]["back0.2"]["coverage_after"] == pytest.approx(1.0)
-  assert (workdir / "caption.txt").read_text().strip() == "A synthetic indoor room (seed 2)."
+  from fd_jax import synthetic  # pylint: disable=g-import-not-at-top
+  assert (workdir / "caption.txt").read_text().strip() == synthetic.describe(
+      synthetic.make_room(2))  # from the layout's image_prompt_mapping.json
   for name in ("views/back0.2.png", "steps/02_back0.2_inpainted.png", "views/-10.png"):
     assert (workdir / name).is_file(), name
 

@@ -220,3 +220,24 @@ def test_yawed_views_show_side_walls(room0):
     near_wall = np.abs(pts[..., 0] - wall_x) < 0.6     # wall and things against it.
     assert near_wall.mean() > 0.25
     assert rgb[near_wall].std() > 0.08
+
+
+def test_describe_names_the_floor_and_the_furniture_of_each_room():
+  captions = {s: synthetic.describe(synthetic.make_room(s)) for s in range(100, 120)}
+  assert captions[100] == synthetic.describe(synthetic.make_room(100))  # pure
+  assert len(set(captions.values())) > 5  # rooms differ, so do their captions
+  for s, text in captions.items():
+    room = synthetic.make_room(s)
+    assert text.startswith("A living room with a ") and text.endswith(".")
+    assert ("a sofa" in text) == ("sofa_base" in room.box_names)
+    assert ("a bookshelf" in text) == ("bookshelf" in room.box_names)
+
+
+def test_suite_writer_renders_only_the_requested_scenes_but_captions_all(tmp_path):
+  import json  # pylint: disable=g-import-not-at-top
+  from fd_jax import replica  # pylint: disable=g-import-not-at-top
+  ids = replica.write_synthetic_suite(str(tmp_path), [3, 4], width=48, height=27,
+                                      supersample=1, only=[4])
+  assert ids == ["3", "4"] and replica.scenes(str(tmp_path)) == ["4"]
+  mapping = json.loads((tmp_path / "input" / "image_prompt_mapping.json").read_text())
+  assert mapping == {f"{s}_4.jpg": synthetic.describe(synthetic.make_room(s)) for s in (3, 4)}
