@@ -36,7 +36,6 @@ max_tile_load (int32, longest tile list needed) for capacity planning.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax

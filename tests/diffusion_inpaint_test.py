@@ -259,7 +259,7 @@ def test_four_channel_unet_warns(models, caplog):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", ["sd2_inpaint", "sdxl_inpaint"])
+@pytest.mark.parametrize("backend", ["sdxl_inpaint"])  # sd2: tests/real_backends_pipeline_test
 def test_end_to_end_smoke_run(models, tmp_path, backend):
   workdir = tmp_path / "run"
   path = models["sd2" if backend == "sd2_inpaint" else "sdxl"]

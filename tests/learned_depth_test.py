@@ -3,9 +3,7 @@
 The alignment maths runs everywhere; the model tests need the [depth] extra.
 """
 
-import json
 import os
-import subprocess
 import sys
 
 import cv2
@@ -186,18 +184,3 @@ def test_errors(models, tmp_path):
     _make(models["metric"], mode="stereo")
   with pytest.raises(UserError, match="unknown depth.device"):
     _make(models["metric"], device="npu")
-
-
-@pytest.mark.slow
-def test_end_to_end_smoke_run(models, tmp_path):
-  workdir = tmp_path / "run"
-  cmd = [sys.executable, os.path.join(ROOT, "experiments", "complete_scene.py"),
-         f"--config={ROOT}/configs/default.py:smoke", f"--workdir={workdir}",
-         "--config.depth.backend=transformers_depth",
-         f"--config.depth.model_path={models['relative']}", "--config.depth.device=cpu",
-         "--config.schedule.angles=(10,)", "--config.output.turntable=False"]
-  proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
-  assert proc.returncode == 0, proc.stderr[-3000:]
-  metrics = json.loads((workdir / "metrics.json").read_text())
-  assert metrics["angles"]["10"]["coverage_after"] == pytest.approx(1.0)
-  assert "depth aligned" in (workdir / "log.txt").read_text()

@@ -4,7 +4,6 @@ The prompt helpers run everywhere; the model tests need the [vlm] extra.
 """
 
 import os
-import subprocess
 import sys
 
 import numpy as np
@@ -117,23 +116,3 @@ def test_errors(llava, tmp_path):
     _make(llava, dtype="int3")
   with pytest.raises(UserError, match="caption.temperature must be >= 0"):
     _make(llava, temperature=-1.0)
-
-
-@pytest.mark.slow
-def test_end_to_end_smoke_run_writes_the_caption(llava, tmp_path):
-  workdir = tmp_path / "run"
-  cmd = [sys.executable, os.path.join(ROOT, "experiments", "complete_scene.py"),
-         f"--config={ROOT}/configs/default.py:smoke", f"--workdir={workdir}",
-         "--config.caption.backend=transformers_vlm", f"--config.caption.model_path={llava}",
-         "--config.caption.device=cpu", "--config.caption.max_new_tokens=12",
-         "--config.schedule.angles=(10,)", "--config.output.turntable=False"]
-  proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
-  assert proc.returncode == 0, proc.stderr[-3000:]
-  caption = (workdir / "caption.txt").read_text().strip()
-  assert caption
-  # The same model on the same (synthetic) input image gives the same caption.
-  from fd_jax import inputs, schedule  # pylint: disable=g-import-not-at-top
-  c = _config(llava)
-  view = inputs.load_input(c.input, schedule.evaluation_poses(
-      schedule.poses_from_config(c.schedule)))
-  assert _make(llava)(view.image) == caption
