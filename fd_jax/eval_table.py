@@ -47,14 +47,15 @@ def load_records(workdir: str, methods) -> dict:
   return out
 
 
-def _features(workdir, extractor, method, scenes, angle_index):
+def _features(workdir, extractor, method, scenes):
+  """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
   rows = []
   for s in scenes:
     path = evaluation.feature_path(workdir, extractor, method, s)
     if not os.path.isfile(path):
       return None
     with np.load(path) as z:
-      rows.append(z["features"][angle_index])
+      rows.append(z["features"])
   return np.stack(rows)
 
 
@@ -96,6 +97,10 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
   table = {}
   for m, recs in records.items():
     scenes = [s for s in all_scenes if s in recs]
+    fake = real = None
+    if extractor and len(scenes) >= 2:
+      fake = _features(workdir, extractor, m, scenes)
+      real = _features(workdir, extractor, "_gt", scenes)
     table[m] = {}
     for i, a in enumerate(angles):
       k = evaluation.angle_key(a)
@@ -104,12 +109,9 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
       cell["clip"] = _mean([r.get("clip") for r in rows])
       cell["fid"] = cell["kid"] = cell["kid_std"] = None
       cell["n"] = len(rows)
-      if extractor and len(scenes) >= 2:
-        fake = _features(workdir, extractor, m, scenes, i)
-        real = _features(workdir, extractor, "_gt", scenes, i)
-        if fake is not None and real is not None:
-          cell["fid"] = dm.frechet_distance_features(real, fake)
-          cell["kid"], cell["kid_std"] = dm.kid(real, fake)
+      if fake is not None and real is not None:
+        cell["fid"] = dm.frechet_distance_features(real[:, i], fake[:, i])
+        cell["kid"], cell["kid_std"] = dm.kid(real[:, i], fake[:, i])
       table[m][k] = cell
   return table
 

@@ -178,11 +178,7 @@ def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, in
     if not os.path.isfile(path):
       raise UserError(f"caption mapping file {path} missing; add it or use "
                       "--config.pipeline.caption.backend=static")
-    try:
-      with open(path, encoding="utf-8") as f:
-        mapping = json.load(f)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-      raise UserError(f"caption mapping file {path} is not valid JSON: {e}") from None
+    mapping = backends.MappingCaptioner(path).mapping  # its JSON checks and messages
     lacking = [s for s in scenes if f"{s}_4.jpg" not in mapping]
     if lacking:
       raise UserError(f"{path} has no caption for {', '.join(f'{s}_4.jpg' for s in lacking)}")
@@ -269,10 +265,9 @@ class SceneEvaluator:
     if method.kind == "pipeline":
       run_dir = os.path.join(self.workdir, "runs", method.name, scene)
       done = pipeline.complete(cfg, run_dir, renderer=renderer)
-      final, view = done.scene, done.view
+      final, r0 = done.scene, done.initial_scene
       with open(os.path.join(run_dir, "caption.txt"), encoding="utf-8") as f:
         caption = f.read().strip()
-      r0 = self._initial(cfg, view)
     else:
       view = inputs.load_input(cfg.input, [])
       caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
@@ -403,9 +398,8 @@ def run(config, workdir: str) -> dict | None:
   root = dataset_root(config, workdir)
   scenes = select_scenes(root, config.data)
   mine = shard(scenes, index, num)
-  needs_captions = any(apply_overrides(config.pipeline, m.overrides).caption.backend == "mapping"
-                       and not apply_overrides(config.pipeline, m.overrides).caption.mapping_file
-                       for m in methods)
+  captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
+  needs_captions = any(c.backend == "mapping" and not c.mapping_file for c in captioning)
   check_dataset(root, mine, angles, captions=needs_captions)
   log_lines = []
 

@@ -179,10 +179,11 @@ def _optimise(config, renderer, scene, frames_list, key, log, iters, *, n_slots,
 @dataclasses.dataclass(frozen=True)
 class Completion:
   """What `complete` returns: the metrics dict, the final scene (world = I0's camera
-  frame) and the input view it was completed from."""
+  frame), the input-only scene R0 it started from and the input view."""
 
   metrics: dict
   scene: gs.GaussianScene
+  initial_scene: gs.GaussianScene
   view: inputs.InputView
 
 
@@ -240,10 +241,11 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Compl
   input_s = time.perf_counter() - t  # loading, preprocessing, ground-truth views
   stage = io_lib.StagedWorkdir(workdir)
   try:
-    result, scene = _run(config, view, poses, caption_backend, inpainter, depth_backend,
-                         predict, stage, input_s, renderer or Renderer(config))
+    result, scene, scene0 = _run(config, view, poses, caption_backend, inpainter,
+                                 depth_backend, predict, stage, input_s,
+                                 renderer or Renderer(config))
     stage.commit()
-    return Completion(result, scene, view)
+    return Completion(result, scene, scene0, view)
   except BaseException:
     stage.discard()
     raise
@@ -265,6 +267,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
   t = time.perf_counter()
   cam0 = view.camera
   scene, depth0 = initial_scene(config, view, predict, depth_backend)
+  scene0 = scene
   per_pixel = scene.capacity // (cam0.width * cam0.height)  # Gaussians per pixel
   timing["predict"] = time.perf_counter() - t
   frames = [(cam0, view.image, float(config.optimise.input_frame_weight))]
@@ -349,7 +352,7 @@ def _run(config, view, poses, caption_backend, inpainter, depth_backend, predict
   io_lib.save_json(stage.file("metrics.json"), result)
   log(f"done in {result['timing_s']['total']:.1f}s; outputs in {stage.workdir}")
   log.save()
-  return result, scene
+  return result, scene, scene0
 
 
 def _write_outputs(config, view, poses, scene, renderer, initial_observed, stage, log):
