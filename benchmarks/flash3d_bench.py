@@ -21,9 +21,8 @@ import time
 
 import jax
 
-from fd_jax import flash3d
-from fd_jax import flash3d_checkpoint
-from fd_jax import synthetic
+from fd_jax.completion import flash3d, flash3d_checkpoint
+from fd_jax.data import synthetic
 
 
 def main():

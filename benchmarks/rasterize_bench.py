@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import fd_jax
-from fd_jax import rasterizer as rast
+from fd_jax.render import rasterizer as rast
 
 SCENES = {
     "2k_128": (2_000, 128, 128),
@@ -54,7 +54,7 @@ def random_scene(n: int, width: int, height: int, seed: int = 0):
 
 def rgbd_scene(width: int, height: int):
   """One Gaussian per pixel of the synthetic room's RGB-D view (pixel-footprint scales)."""
-  from fd_jax import synthetic  # pylint: disable=import-outside-toplevel
+  from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
   room = synthetic.make_room(0)
   cam = synthetic.default_camera(width=width, height=height)
   rgb, depth = synthetic.render_view(room, cam, supersample=1)
@@ -68,13 +68,13 @@ def rgbd_scene(width: int, height: int):
   footprint = (depth.reshape(-1) / fx)[:, None]
   scales = np.concatenate([footprint, footprint, 0.1 * footprint], -1) * 0.7
   rot_c2w = vm[:3, :3].T
-  quat = np.asarray(fd_jax.gaussians.rotmat_to_quat(jnp.asarray(rot_c2w)))
+  quat = np.asarray(fd_jax.render.gaussians.rotmat_to_quat(jnp.asarray(rot_c2w)))
   quats = np.tile(quat, (n, 1))
   opacities = np.full((n,), 0.95)
   sh = np.zeros((n, 16, 3))
-  sh[:, 0] = (rgb.reshape(-1, 3) - 0.5) / fd_jax.gaussians.SH_C0
+  sh[:, 0] = (rgb.reshape(-1, 3) - 0.5) / fd_jax.render.gaussians.SH_C0
   # Look from the first yaw step of the schedule, as the pipeline does.
-  view = np.asarray(fd_jax.camera.rotate_yaw(cam, 10.0).viewmat)
+  view = np.asarray(fd_jax.render.camera.rotate_yaw(cam, 10.0).viewmat)
   K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
   return [np.asarray(a, np.float32) for a in (means, quats, scales, opacities, sh, view, K)]
 

@@ -26,7 +26,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.input.hfov_deg = 0.0  # Alternative to fx/fy: horizontal field of view; 0 = unset.
   c.input.dataset = ""  # Folder in the Replica-20 layout (see README); needs `scene`.
   c.input.scene = ""  # Scene id within `dataset`, e.g. "3".
-  c.input.synthetic_seed = 0  # Room of fd_jax.synthetic when `image` and `dataset` are empty.
+  c.input.synthetic_seed = 0  # Room of fd_jax.data.synthetic when `image` and `dataset` are empty.
   c.input.synthetic_hfov_deg = 70.0
   # Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
   # resize to the working size, optionally zero-pad `pad` px for a network input.
@@ -54,7 +54,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   # protocol is -30..30 in 10 degree steps; visiting outward and alternating keeps each
   # inpainted strip thin.
   c.schedule.angles = (10.0, -10.0, 20.0, -20.0, 30.0, -30.0)
-  # A named schedule (fd_jax.schedule.PRESETS: outward10, outward5, ascending,
+  # A named schedule (fd_jax.completion.schedule.PRESETS: outward10, outward5, ascending,
   # published_script) replaces `angles` when set.
   c.schedule.preset = ""
   # Metres to move back after the yaw poses (the published 'backward' pose); 0 = none.

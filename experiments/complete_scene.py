@@ -10,11 +10,10 @@ r"""Completes a 3D Gaussian scene from one image (FlashDreamer).
 import logging
 import sys
 
-from absl import app
-from absl import flags
+from absl import app, flags
 from ml_collections import config_flags
 
-from fd_jax import pipeline
+from fd_jax.completion import pipeline
 from fd_jax.errors import UserError
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/default.py", lock_config=True)

@@ -18,11 +18,9 @@ import hashlib
 import os
 import sys
 
-from absl import app
-from absl import flags
+from absl import app, flags
 
-from fd_jax import flash3d
-from fd_jax import flash3d_checkpoint
+from fd_jax.completion import flash3d, flash3d_checkpoint
 from fd_jax.errors import UserError
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Official Flash3D .pth file.",

@@ -10,12 +10,11 @@ Writes WORKDIR/results/{method}/{angle}/{scene}.png, table.json, table.md, plot.
 import logging
 import sys
 
-from absl import app
-from absl import flags
+from absl import app, flags
 from ml_collections import config_flags
 
-from fd_jax import evaluation
 from fd_jax.errors import UserError
+from fd_jax.evaluation import runner as evaluation
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/eval_synthetic.py",
                                           lock_config=True)

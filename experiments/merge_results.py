@@ -7,13 +7,12 @@ for the same scenes (a missing shard is named) unless --allow_partial.
 
 import sys
 
-from absl import app
-from absl import flags
+from absl import app, flags
 from ml_collections import config_flags
 
-from fd_jax import eval_table
-from fd_jax import evaluation
 from fd_jax.errors import UserError
+from fd_jax.evaluation import runner as evaluation
+from fd_jax.evaluation import table as eval_table
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/eval_synthetic.py",
                                           lock_config=True)

@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import json
 
-from absl import app
-from absl import flags
 import cv2
-from ml_collections import config_flags
 import numpy as np
+from absl import app, flags
+from ml_collections import config_flags
 
-from fd_jax import camera as camera_lib
-from fd_jax import io as io_lib
-from fd_jax import metrics
-from fd_jax import pipeline
-from fd_jax import rasterizer
+from fd_jax.completion import pipeline
+from fd_jax.data import io as io_lib
+from fd_jax.evaluation import metrics
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import rasterizer
 
 F_PX, CX0, CY, DOFFS, BASELINE_M = 994.978, 311.193, 254.877, 31.086, 0.193001
 

@@ -1,12 +1,15 @@
 """fd_jax: monocular 3D scene completion with Gaussian splatting and diffusion, in JAX."""
 
-from fd_jax import camera
-from fd_jax import gaussians
-from fd_jax import rasterizer
-from fd_jax import sh
-from fd_jax.camera import Camera
-from fd_jax.gaussians import GaussianScene
-from fd_jax.rasterizer import Capacity, RasterOutput, plan_capacity, rasterize, render
+from fd_jax.render import camera, gaussians, rasterizer, sh
+from fd_jax.render.camera import Camera
+from fd_jax.render.gaussians import GaussianScene
+from fd_jax.render.rasterizer import (
+    Capacity,
+    RasterOutput,
+    plan_capacity,
+    rasterize,
+    render,
+)
 
 __all__ = [
     "camera",

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.camera: construction, poses (yaw, translation) and intrinsics updates."""
+"""Tests for fd_jax.render.camera: construction, poses (yaw, translation) and intrinsics updates."""
 
 import math
 
@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_rasterizer as ref
 from scipy.spatial.transform import Rotation
 
-from fd_jax import camera as cam
-import reference_rasterizer as ref
+from fd_jax.render import camera as cam
 
 W, H = 64, 48
 

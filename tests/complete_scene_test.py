@@ -46,7 +46,7 @@ def _image(tmp_path, name="img.png", size=(64, 48)):
 
 @pytest.mark.slow
 def test_replica_layout_run_with_a_backward_pose(tmp_path):
-  from fd_jax import replica  # pylint: disable=g-import-not-at-top
+  from fd_jax.data import replica  # pylint: disable=g-import-not-at-top
   data = tmp_path / "replica"
   replica.write_synthetic_suite(str(data), [2], width=192, height=108, supersample=1)
   workdir = tmp_path / "run"
@@ -59,7 +59,7 @@ def test_replica_layout_run_with_a_backward_pose(tmp_path):
   assert np.isfinite(metrics["angles"]["-10"]["psnr"])  # ground truth from gt/-10/2_3.jpg
   assert "psnr" not in metrics["angles"]["back0.2"]  # the layout has no backward views
   assert metrics["angles"]["back0.2"]["coverage_after"] == pytest.approx(1.0)
-  from fd_jax import synthetic  # pylint: disable=g-import-not-at-top
+  from fd_jax.data import synthetic  # pylint: disable=g-import-not-at-top
   assert (workdir / "caption.txt").read_text().strip() == synthetic.describe(
       synthetic.make_room(2))  # from the layout's image_prompt_mapping.json
   for name in ("views/back0.2.png", "steps/02_back0.2_inpainted.png", "views/-10.png"):

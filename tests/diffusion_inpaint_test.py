@@ -1,4 +1,4 @@
-"""Tests for fd_jax.diffusion_inpaint: SD2 / SDXL inpainting from tiny local pipelines.
+"""Tests for fd_jax.backends.diffusion_inpaint: SD2 / SDXL inpainting from tiny local pipelines.
 
 The numpy helpers run everywhere; the pipeline tests need the [diffusion] extra and
 build randomly initialised tiny pipelines (tests/tiny_models.py) in a temp folder.
@@ -16,8 +16,8 @@ import pytest
 
 from configs import default
 from fd_jax import backends
-from fd_jax import diffusion_inpaint as di
-from fd_jax import torch_device
+from fd_jax.backends import diffusion_inpaint as di
+from fd_jax.backends import torch_device
 from fd_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

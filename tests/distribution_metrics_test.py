@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from fd_jax import distribution_metrics as dm
+from fd_jax.evaluation import distribution_metrics as dm
 
 
 def _reference_fid(mu1, s1, mu2, s2):

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fd_jax import distribution_metrics as dm
-from fd_jax import eval_table
-from fd_jax import evaluation
-from fd_jax import io as io_lib
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.evaluation import distribution_metrics as dm
+from fd_jax.evaluation import runner as evaluation
+from fd_jax.evaluation import table as eval_table
 
 ANGLES = [-10.0, 20.0]
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fd_jax import replica
+from fd_jax.data import replica
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EVALUATE = os.path.join(ROOT, "experiments", "evaluate.py")

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fd_jax import evaluation
-from fd_jax import replica
+from fd_jax.data import replica
 from fd_jax.errors import UserError
+from fd_jax.evaluation import runner as evaluation
 
 
 def _eval_config(variant=None):

@@ -6,8 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from fd_jax import features
 from fd_jax.errors import UserError
+from fd_jax.evaluation import features
 
 
 def test_quantise_rounds_to_bytes_and_clips():
@@ -88,7 +88,8 @@ def test_inception_preprocessing_matches_an_independent_resize(inception):
 
 def test_inception_fid_of_a_set_with_itself_is_zero_and_grows_with_blur(inception):
   import cv2  # pylint: disable=g-import-not-at-top
-  from fd_jax import distribution_metrics as dm  # pylint: disable=g-import-not-at-top
+
+  from fd_jax.evaluation import distribution_metrics as dm  # pylint: disable=g-import-not-at-top
   x = _images(6, seed=2)
   blurred = np.stack([cv2.GaussianBlur(im, (0, 0), 4) for im in x])
   fx, fb = inception(x), inception(blurred)

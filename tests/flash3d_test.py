@@ -1,4 +1,4 @@
-"""Tests of fd_jax.flash3d (network, predictor) and the numpy side of flash3d_checkpoint.
+"""Tests of fd_jax.completion.flash3d (network, predictor) and the numpy side of flash3d_checkpoint.
 
 Agreement with an independent torch implementation of the published network (and the
 converter on official key names) is in convert_flash3d_test.py.
@@ -16,12 +16,11 @@ import numpy as np
 import pytest
 
 from configs import default
-from fd_jax import camera as camera_lib
-from fd_jax import flash3d
-from fd_jax import flash3d_checkpoint
-from fd_jax import predictor as predictor_lib
-from fd_jax import sh as sh_lib
+from fd_jax.completion import flash3d, flash3d_checkpoint
+from fd_jax.completion import predictor as predictor_lib
 from fd_jax.errors import UserError
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import sh as sh_lib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 H, W, PAD = 40, 72, 4  # -> 48x80 with the border -> 64x96 for the network
@@ -252,7 +251,7 @@ def test_save_load_round_trip_and_manifest(tmp_path):
   path = str(tmp_path / "p.npz")
   flash3d_checkpoint.save_params(path, flat, source={"checkpoint": "x.pth"})
   loaded, manifest = flash3d_checkpoint.load_params(path)
-  assert manifest["format"] == "fd_jax.flash3d" and manifest["layers"] == 2
+  assert manifest["format"] == "fd_jax.completion.flash3d" and manifest["layers"] == 2
   assert manifest["sh_degree"] == 1 and manifest["source"] == {"checkpoint": "x.pth"}
   got = flash3d.flatten(loaded)
   assert set(got) == set(flat)
@@ -299,10 +298,10 @@ def test_from_config_needs_a_params_file(tmp_path):
   config = default.get_config()
   config.predictor.backend = "flash3d"
   with pytest.raises(UserError, match="needs --config.predictor.params"):
-    flash3d.from_config(config)
+    flash3d_checkpoint.predictor_from_config(config)
   config.predictor.params = str(tmp_path / "nope.npz")
   with pytest.raises(UserError, match="not found"):
-    flash3d.from_config(config)
+    flash3d_checkpoint.predictor_from_config(config)
 
 
 @pytest.mark.slow

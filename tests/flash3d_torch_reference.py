@@ -11,8 +11,8 @@ from collections import OrderedDict
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 # Training size of the published model (256x384 padded by 32) and its batch of 1 x 2 layers;
 # only the shapes of the unprojection buffers depend on these.

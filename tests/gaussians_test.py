@@ -1,13 +1,13 @@
-"""Tests for fd_jax.gaussians: scene construction, capacity handling, quaternion maths."""
+"""Tests for fd_jax.render.gaussians: scene construction, capacity handling, quaternion maths."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_rasterizer as ref
 from scipy.spatial.transform import Rotation
 
-from fd_jax import gaussians as gs
-import reference_rasterizer as ref
+from fd_jax.render import gaussians as gs
 
 
 def _wxyz_to_xyzw(q):

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.inputs (preprocessing, intrinsics, load_input) and the Replica-20 reader."""
+"""Tests for fd_jax.data.inputs (preprocessing, intrinsics, load_input) and the Replica-20 reader."""
 
 import dataclasses
 import math
@@ -11,8 +11,10 @@ import pytest
 from PIL import Image
 
 from configs import default
-from fd_jax import camera, inputs, replica, schedule, synthetic
+from fd_jax.completion import schedule
+from fd_jax.data import inputs, replica, synthetic
 from fd_jax.errors import UserError
+from fd_jax.render import camera
 
 SUITE_W, SUITE_H = 160, 96
 

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.io: image and depth loading, atomic outputs and the staged workdir."""
+"""Tests for fd_jax.data.io: image and depth loading, atomic outputs and the staged workdir."""
 
 import json
 import os
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from fd_jax import io
+from fd_jax.data import io
 from fd_jax.errors import UserError
 
 H, W = 20, 30

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.learned_depth: tiny Depth Anything models built locally.
+"""Tests for fd_jax.backends.learned_depth: tiny Depth Anything models built locally.
 
 The alignment maths runs everywhere; the model tests need the [depth] extra.
 """
@@ -12,7 +12,7 @@ import pytest
 
 from configs import default
 from fd_jax import backends
-from fd_jax import learned_depth as ld
+from fd_jax.backends import learned_depth as ld
 from fd_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

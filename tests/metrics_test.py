@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from fd_jax import metrics
+from fd_jax.evaluation import metrics
 
 
 def _window():

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.optimise: the jitted Adam step over every Gaussian against all frames."""
+"""Tests for fd_jax.completion.optimise: the jitted Adam step over every Gaussian against all frames."""
 
 import dataclasses
 import itertools
@@ -8,9 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from fd_jax import camera, gaussians as gs, optimise, rasterizer
 import reference_rasterizer as ref
+
+from fd_jax.completion import optimise
+from fd_jax.render import camera, rasterizer
+from fd_jax.render import gaussians as gs
 
 W, H = 32, 24
 N_VALID, N_INVALID = 96, 16

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.patchmatch_inpaint (PyPatchMatch; the [patchmatch] extra)."""
+"""Tests for fd_jax.backends.patchmatch_inpaint (PyPatchMatch; the [patchmatch] extra)."""
 
 import json
 import os

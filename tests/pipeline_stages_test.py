@@ -1,14 +1,17 @@
 """Unit tests of the pipeline's pure stages: masking, align, merge, predictor, metrics."""
 
 import dataclasses
+
+import jax.numpy as jnp
 import numpy as np
 import pytest
-import jax.numpy as jnp
 from scipy import ndimage
 from skimage.metrics import structural_similarity
 
-from fd_jax import align, camera, gaussians as gs, masking, merge, metrics, predictor
-from fd_jax import rasterizer
+from fd_jax.completion import align, masking, merge, predictor
+from fd_jax.evaluation import metrics
+from fd_jax.render import camera, rasterizer
+from fd_jax.render import gaussians as gs
 
 
 def test_dilate_matches_scipy():
@@ -134,7 +137,8 @@ def _default_config():
 
 
 def test_initial_scene_depth_sources():
-  from fd_jax import inputs, pipeline  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top
+  from fd_jax.data import inputs
   c = _default_config()
   view = inputs.load_input(c.input, [])
   predict = pipeline.make_predictor(c)

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.ply: 3DGS PLY layout, round trips, foreign files, errors, atomicity."""
+"""Tests for fd_jax.render.ply: 3DGS PLY layout, round trips, foreign files, errors, atomicity."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import numpy as np
 import plyfile
 import pytest
 
-from fd_jax import gaussians
-from fd_jax import ply
+from fd_jax.render import gaussians, ply
 
 
 def _expected_names(sh_degree: int) -> list[str]:

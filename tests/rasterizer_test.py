@@ -1,4 +1,4 @@
-"""Tests of fd_jax.rasterizer against the all-pairs numpy reference."""
+"""Tests of fd_jax.render.rasterizer against the all-pairs numpy reference."""
 
 import functools
 
@@ -6,12 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_rasterizer as ref
 from jax import test_util as jtu
 
 import fd_jax
-from fd_jax import gaussians as gs
-from fd_jax import rasterizer as rast
-import reference_rasterizer as ref
+from fd_jax.render import gaussians as gs
+from fd_jax.render import rasterizer as rast
 
 BG = np.array([0.1, 0.2, 0.3])
 
@@ -208,7 +208,7 @@ def test_vmap_over_cameras():
   args = [np.asarray(s[k], np.float32) for k in
           ("means", "quats", "scales", "opacities", "colors")]
   kw = dict(width=20, height=16, tile_capacity=64, max_intersections=2048)
-  views = np.stack([s["viewmat"], fd_jax.camera.yaw_matrix(5.0) @ s["viewmat"]]).astype(np.float32)
+  views = np.stack([s["viewmat"], fd_jax.render.camera.yaw_matrix(5.0) @ s["viewmat"]]).astype(np.float32)
   K = np.asarray(s["K"], np.float32)
   batched = jax.jit(jax.vmap(lambda v: rast.rasterize(*args, v, K, **kw).rgb))(views)
   for i in range(2):
@@ -228,7 +228,7 @@ def tiny_smooth_scene(sh_degree=None):
   opacities = rng.uniform(0.3, 0.6, n)
   colors = (rng.uniform(0.2, 0.8, (n, 3)) if sh_degree is None else
             0.3 * rng.normal(size=(n, (sh_degree + 1) ** 2, 3)))
-  viewmat = np.array(fd_jax.camera.yaw_matrix(3.0), np.float64)
+  viewmat = np.array(fd_jax.render.camera.yaw_matrix(3.0), np.float64)
   viewmat[:3, 3] = (0.05, -0.02, 0.1)
   K = np.array([[12.0, 0, 5.2], [0, 12.0, 3.9], [0, 0, 1]])
   return [means, quats, scales, opacities, colors], viewmat, K, width, height
@@ -304,7 +304,7 @@ def test_render_scene_ignores_invalid_slots_and_does_not_retrace():
   s = random_scene(6, 40, 24, 16)
   scene = gs.make_scene(means=s["means"], quats=s["quats"], scales=s["scales"],
                         opacities=s["opacities"], colors=s["colors"])
-  cam = fd_jax.camera.make_camera(fx=s["K"][0, 0], fy=s["K"][1, 1], cx=s["K"][0, 2],
+  cam = fd_jax.render.camera.make_camera(fx=s["K"][0, 0], fy=s["K"][1, 1], cx=s["K"][0, 2],
                                   cy=s["K"][1, 2], width=24, height=16, viewmat=s["viewmat"])
   traces = []
 

@@ -50,7 +50,8 @@ def test_smoke_run_with_vlm_caption_sd2_inpainting_and_learned_depth(tmp_path_fa
   assert (config["caption"]["backend"], config["inpaint"]["backend"],
           config["depth"]["backend"]) == ("transformers_vlm", "sd2_inpaint", "transformers_depth")
   # The caption in the workdir is the model's caption of the input image.
-  from fd_jax import inputs, schedule  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import schedule  # pylint: disable=g-import-not-at-top
+  from fd_jax.data import inputs
   c = default.get_config("smoke")
   c.caption.backend, c.caption.model_path = "transformers_vlm", str(llava)
   c.caption.device, c.caption.max_new_tokens = "cpu", 12

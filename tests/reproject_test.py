@@ -1,12 +1,11 @@
-"""Tests of fd_jax.reproject.backward_warp against independent warps."""
+"""Tests of fd_jax.completion.reproject.backward_warp against independent warps."""
 
 import cv2
 import jax
 import numpy as np
 
-from fd_jax import camera
-from fd_jax import predictor
-from fd_jax import reproject
+from fd_jax.completion import predictor, reproject
+from fd_jax.render import camera
 
 W, H = 48, 32
 

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.schedule: presets, poses from the config, keys and pose cameras."""
+"""Tests for fd_jax.completion.schedule: presets, poses from the config, keys and pose cameras."""
 
 import math
 import types
@@ -8,9 +8,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from configs import default
-from fd_jax import camera, replica, schedule
+from fd_jax.completion import schedule
+from fd_jax.completion.schedule import Pose
+from fd_jax.data import replica
 from fd_jax.errors import UserError
-from fd_jax.schedule import Pose
+from fd_jax.render import camera
 
 
 def _schedule(angles=(10.0, -10.0), preset="", backward=0.0):

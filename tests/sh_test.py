@@ -1,4 +1,4 @@
-"""Tests for fd_jax.sh against the numpy reference and basic SH properties."""
+"""Tests for fd_jax.render.sh against the numpy reference and basic SH properties."""
 
 import functools
 
@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from fd_jax import gaussians as gs
-from fd_jax import sh as sh_lib
 import reference_rasterizer as ref
+
+from fd_jax.render import gaussians as gs
+from fd_jax.render import sh as sh_lib
 
 N = 256
 

@@ -1,10 +1,10 @@
-"""Tests for fd_jax.synthetic: the ray-cast procedural room (images + exact depth)."""
+"""Tests for fd_jax.data.synthetic: the ray-cast procedural room (images + exact depth)."""
 
 import numpy as np
 import pytest
 
-from fd_jax import camera as camera_lib
-from fd_jax import synthetic
+from fd_jax.data import synthetic
+from fd_jax.render import camera as camera_lib
 
 W, H = 160, 90   # small views keep the suite fast.
 
@@ -235,7 +235,8 @@ def test_describe_names_the_floor_and_the_furniture_of_each_room():
 
 def test_suite_writer_renders_only_the_requested_scenes_but_captions_all(tmp_path):
   import json  # pylint: disable=g-import-not-at-top
-  from fd_jax import replica  # pylint: disable=g-import-not-at-top
+
+  from fd_jax.data import replica  # pylint: disable=g-import-not-at-top
   ids = replica.write_synthetic_suite(str(tmp_path), [3, 4], width=48, height=27,
                                       supersample=1, only=[4])
   assert ids == ["3", "4"] and replica.scenes(str(tmp_path)) == ["4"]

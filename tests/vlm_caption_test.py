@@ -1,4 +1,4 @@
-"""Tests for fd_jax.vlm_caption: a tiny LLaVA built locally stands in for a real VLM.
+"""Tests for fd_jax.backends.vlm_caption: a tiny LLaVA built locally stands in for a real VLM.
 
 The prompt helpers run everywhere; the model tests need the [vlm] extra.
 """
@@ -11,7 +11,7 @@ import pytest
 
 from configs import default
 from fd_jax import backends
-from fd_jax import vlm_caption as vc
+from fd_jax.backends import vlm_caption as vc
 from fd_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -20,9 +20,9 @@ import os
 
 import numpy as np
 
-from fd_jax import camera as camera_lib
-from fd_jax import io as io_lib
-from fd_jax import synthetic
+from fd_jax.data import io as io_lib
+from fd_jax.data import synthetic
+from fd_jax.render import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
            "require_scenes",
@@ -79,7 +79,7 @@ def _save_jpeg(path: str, image: np.ndarray) -> None:
 
 def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 680,
                           supersample: int = 3, only=None) -> list[str]:
-  """Writes rooms of `fd_jax.synthetic` (one scene per seed) in this layout.
+  """Writes rooms of `fd_jax.data.synthetic` (one scene per seed) in this layout.
 
   Cameras have the Replica intrinsics scaled per axis to width x height (what the
   reader assumes); depth/ holds the exact input depth. The caption mapping lists every

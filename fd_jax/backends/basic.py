@@ -1,73 +1,22 @@
-"""Host-side stages behind `typing.Protocol` interfaces, chosen by name from the config.
-
-All backends take and return numpy arrays:
-  image [H, W, 3] float32 in [0, 1]; mask [H, W] bool, True = pixel to INPAINT;
-  depth [H, W] float32 camera z in metres.
-Seeds are plain ints derived from the run's PRNG key, so runs are reproducible.
-
-Registries map a config string to a factory `factory(config) -> backend`; an
-unknown name raises `ValueError` listing the known ones. Real-model backends
-(diffusion, VLMs, learned depth, PatchMatch) live in their own modules and need
-optional extras; they register here through `_lazy`, which imports the module only
-when the backend is built and turns a missing extra into a `UserError` naming it, so
-this module (and the core) never imports torch, diffusers or transformers.
-"""
+"""Backends that need nothing beyond the core: captions from the config or a JSON
+mapping, OpenCV inpainting, constant / file / rendered depth (see `protocols`)."""
 
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import os
-from typing import Callable, Protocol
 
 import cv2
 import numpy as np
 
-from fd_jax import io as io_lib
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 
-__all__ = [
-    "Captioner",
-    "Inpainter",
-    "DepthEstimator",
-    "StaticCaptioner",
-    "MappingCaptioner",
-    "OpenCVInpainter",
-    "FileDepth",
-    "ConstantDepth",
-    "RenderedDepth",
-    "CAPTIONERS",
-    "INPAINTERS",
-    "DEPTH_ESTIMATORS",
-    "check_backend_name",
-    "inpaint_arguments",
-    "make_backend",
-    "complete_depth",
-]
+__all__ = ["StaticCaptioner", "MappingCaptioner", "OpenCVInpainter", "inpaint_arguments",
+           "complete_depth", "RenderedDepth", "ConstantDepth", "FileDepth"]
 
 
-class Captioner(Protocol):
-
-  def __call__(self, image: np.ndarray, *, image_name: str = "") -> str:
-    ...
-
-
-class Inpainter(Protocol):
-
-  def __call__(self, image: np.ndarray, mask: np.ndarray, *, prompt: str, seed: int) -> np.ndarray:
-    ...
-
-
-class DepthEstimator(Protocol):
-  """`rendered_depth` / `observed` are the current scene's render at this pose (or None)."""
-
-  def __call__(self, image: np.ndarray, *, rendered_depth: np.ndarray | None = None,
-               observed: np.ndarray | None = None) -> np.ndarray:
-    ...
-
-
-# --- captioners -----------------------------------------------------------------------
 
 
 class StaticCaptioner:
@@ -209,57 +158,3 @@ class FileDepth:
       raise UserError(f"depth file of shape {self.depth.shape} does not match the image "
                       f"{np.asarray(image).shape[:2]}")
     return self.depth
-
-
-def _lazy(module: str, factory: str, *, key: str, name: str, extra: str,
-          needs: tuple[str, ...]) -> Callable:
-  """A factory that checks the extra, imports `fd_jax.<module>` and calls its `factory`."""
-
-  def make(config):
-    from fd_jax import torch_device  # pylint: disable=g-import-not-at-top
-    torch_device.require_extra(needs, extra=extra, what=f"{key}.backend={name}")
-    return getattr(importlib.import_module(f"fd_jax.{module}"), factory)(config)
-
-  return make
-
-
-_TORCH = ("torch", "transformers")
-
-CAPTIONERS: dict[str, Callable] = {
-    "static": lambda c: StaticCaptioner(c.caption.prompt),
-    # In the Replica-20 layout the mapping sits at input/image_prompt_mapping.json.
-    "mapping": lambda c: MappingCaptioner(c.caption.mapping_file or (
-        os.path.join(c.input.dataset, "input", "image_prompt_mapping.json")
-        if c.input.dataset else "")),
-    "transformers_vlm": _lazy("vlm_caption", "make_vlm", key="caption",
-                              name="transformers_vlm", extra="vlm", needs=_TORCH),
-}
-INPAINTERS: dict[str, Callable] = {
-    "opencv_telea": lambda c: OpenCVInpainter("telea", c.inpaint.radius),
-    "opencv_ns": lambda c: OpenCVInpainter("ns", c.inpaint.radius),
-    "patchmatch": _lazy("patchmatch_inpaint", "make_patchmatch", key="inpaint",
-                        name="patchmatch", extra="patchmatch", needs=("patchmatch",)),
-    "sd2_inpaint": _lazy("diffusion_inpaint", "make_sd2", key="inpaint", name="sd2_inpaint",
-                         extra="diffusion", needs=_TORCH + ("diffusers",)),
-    "sdxl_inpaint": _lazy("diffusion_inpaint", "make_sdxl", key="inpaint",
-                          name="sdxl_inpaint", extra="diffusion", needs=_TORCH + ("diffusers",)),
-}
-DEPTH_ESTIMATORS: dict[str, Callable] = {
-    "rendered": lambda c: RenderedDepth(),
-    "constant": lambda c: ConstantDepth(c.depth.constant),
-    "file": lambda c: FileDepth(c.input.depth, c.input.depth_png_scale),
-    "transformers_depth": _lazy("learned_depth", "make_depth", key="depth",
-                                name="transformers_depth", extra="depth", needs=_TORCH),
-}
-
-
-def check_backend_name(registry: dict[str, Callable], kind: str, name: str) -> None:
-  """Unknown names are a UserError listing the choices."""
-  if name not in registry:
-    raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
-
-
-def make_backend(registry: dict[str, Callable], kind: str, name: str, config):
-  """Instantiates `name` from `registry` (see `check_backend_name`)."""
-  check_backend_name(registry, kind, name)
-  return registry[name](config)

@@ -12,7 +12,7 @@ resolution is resized bilinearly to H x W. `depth.mode`:
   relative the output is an affine-invariant INVERSE depth (disparity), as MiDaS, DPT
            and relative Depth Anything produce: disparity d ~ a / z + b with unknown a, b.
            With a render, 1 / rendered_depth ~ s * d + t is fitted on the observed pixels
-           by the pipeline's robust fit (fd_jax.align.fit_scale_shift, Cauchy IRLS,
+           by the pipeline's robust fit (fd_jax.completion.align.fit_scale_shift, Cauchy IRLS,
            `depth.align_iters`), and z = 1 / (s * d + t), with inverse depths below
            1 / (`relative_max_factor` * the farthest rendered depth) clamped there. Without
            a render (I0) or with under 16 usable observed pixels, z = k / d with k set so
@@ -29,8 +29,8 @@ import logging
 import jax.numpy as jnp
 import numpy as np
 
-from fd_jax import align
-from fd_jax import torch_device
+from fd_jax.backends import torch_device
+from fd_jax.completion import align
 from fd_jax.errors import UserError
 
 __all__ = ["MODES", "disparity_to_depth", "median_scaled_depth", "LearnedDepth", "make_depth"]
@@ -135,8 +135,10 @@ class LearnedDepth:
 
 
 def _load(path, dtype, device):
-  from transformers import AutoImageProcessor  # pylint: disable=g-import-not-at-top
-  from transformers import AutoModelForDepthEstimation  # pylint: disable=g-import-not-at-top
+  from transformers import (
+    AutoImageProcessor,  # pylint: disable=g-import-not-at-top
+    AutoModelForDepthEstimation,  # pylint: disable=g-import-not-at-top
+  )
   processor, model = torch_device.load_pretrained(
       path, what="a depth-estimation model", processor_cls=AutoImageProcessor,
       model_cls=AutoModelForDepthEstimation, dtype=dtype)

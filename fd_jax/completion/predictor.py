@@ -17,8 +17,8 @@ from typing import Protocol
 import jax
 import jax.numpy as jnp
 
-from fd_jax import camera as camera_lib
-from fd_jax import gaussians as gs
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
 
 __all__ = ["GaussianPredictor", "GeometricPredictor", "pixel_rays", "unproject"]
 

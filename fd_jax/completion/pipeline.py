@@ -2,10 +2,10 @@
 
 Data flow (host stages at the edges, jitted pure functions in the middle):
   I0 --predictor--> R0 (world = I0's camera frame)
-  for each pose g_i (fd_jax.schedule):  render R_{i-1} at g_i -> (I'_i, alpha, depth) -> hole mask
+  for each pose g_i (fd_jax.completion.schedule):  render R_{i-1} at g_i -> (I'_i, alpha, depth) -> hole mask
     -> inpaint (prompt t0) -> I_i -> depth (rendered + completed, aligned)
     -> predictor(I_i) -> keep hole pixels -> to world -> merge -> Adam over all frames.
-  Outputs go to a staged workdir (see `fd_jax.io.StagedWorkdir`).
+  Outputs go to a staged workdir (see `fd_jax.data.io.StagedWorkdir`).
 """
 
 from __future__ import annotations
@@ -18,23 +18,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fd_jax import align
 from fd_jax import backends
-from fd_jax import camera as camera_lib
-from fd_jax import flash3d
-from fd_jax import gaussians as gs
-from fd_jax import inputs
-from fd_jax import io as io_lib
-from fd_jax import masking
-from fd_jax import merge
-from fd_jax import metrics
-from fd_jax import optimise
-from fd_jax import ply
-from fd_jax import predictor as predictor_lib
-from fd_jax import rasterizer
-from fd_jax import reproject
-from fd_jax import schedule as schedule_lib
+from fd_jax.completion import (
+  align,
+  flash3d_checkpoint,
+  masking,
+  merge,
+  optimise,
+  reproject,
+)
+from fd_jax.completion import predictor as predictor_lib
+from fd_jax.completion import schedule as schedule_lib
+from fd_jax.data import inputs
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.evaluation import metrics
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
+from fd_jax.render import ply, rasterizer
 
 __all__ = ["validate_config", "run", "complete", "Completion", "Renderer", "make_predictor",
            "initial_scene", "PREDICTORS"]
@@ -46,7 +47,7 @@ PREDICTORS = {
         second_layer=c.predictor.second_layer,
         second_layer_offset=c.predictor.second_layer_offset,
         second_layer_opacity=c.predictor.second_layer_opacity),
-    "flash3d": lambda c: flash3d.from_config(c),  # learned; needs predictor.params
+    "flash3d": lambda c: flash3d_checkpoint.predictor_from_config(c),  # needs predictor.params
 }
 
 

@@ -21,14 +21,14 @@ Network (the published RealEstate10k model, `model_re10k_v2.pth`):
           added in metres, NOT scaled by depth:
             mean = depth_l * K^-1 [u + 0.5, v + 0.5, 1] + offset   (camera coordinates).
 
-`Flash3DPredictor` implements `fd_jax.predictor.GaussianPredictor`: it zero-pads the image
+`Flash3DPredictor` implements `fd_jax.completion.predictor.GaussianPredictor`: it zero-pads the image
 (the depth replicates its border, as Flash3D's data loader does) by `pad` pixels per side
 plus what makes the size a multiple of 32, shifts the intrinsics to match, runs the network
 and crops back, returning N = L * H * W Gaussians of the UNPADDED pixels, layer-major.
 
 Parameters are a nested dict of arrays (see `param_shapes` for every leaf); convolution
 weights are HWIO, batch norm has `scale`, `bias`, `mean`, `var` (eps 1e-5). Checkpoint
-conversion and the `.npz` format live in `fd_jax.flash3d_checkpoint`. Library functions
+conversion and the `.npz` format live in `fd_jax.completion.flash3d_checkpoint`. Library functions
 are undecorated; `Flash3DPredictor` jits its forward once per image size.
 """
 
@@ -41,10 +41,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fd_jax import camera as camera_lib
-from fd_jax import gaussians as gs
-from fd_jax import predictor as predictor_lib
+from fd_jax.completion import predictor as predictor_lib
 from fd_jax.errors import UserError
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
 
 __all__ = [
     "RESNET50_BLOCKS",
@@ -68,7 +68,6 @@ __all__ = [
     "network_padding",
     "predict_gaussians",
     "Flash3DPredictor",
-    "from_config",
 ]
 
 RESNET50_BLOCKS = (3, 4, 6, 3)
@@ -437,15 +436,3 @@ class Flash3DPredictor:
       raise ValueError(f"image {image.shape} / depth {depth.shape} do not match the "
                        f"{camera.width}x{camera.height} camera")
     return self._predict(self.params, image, depth, camera)
-
-
-def from_config(config) -> Flash3DPredictor:
-  """The registry entry: `predictor.params` (.npz), `predictor.flash3d_layers`, `input.pad`."""
-  from fd_jax import flash3d_checkpoint  # pylint: disable=import-outside-toplevel
-  path = config.predictor.params
-  if not path:
-    raise UserError("predictor.backend=flash3d needs --config.predictor.params=FILE.npz "
-                    "(convert the official checkpoint with experiments/convert_flash3d.py)")
-  params, _ = flash3d_checkpoint.load_params(path)
-  return Flash3DPredictor(params, pad=int(config.input.pad),
-                          layers=int(config.predictor.flash3d_layers))

@@ -4,13 +4,13 @@ The scene is independent of any splatting code: a closed box room with axis-alig
 furniture, rendered by exact ray / box intersection with procedural textures and
 analytic Lambertian lighting, so an image and its exact depth exist for any pose.
 
-Units and conventions (shared with `fd_jax.camera`):
+Units and conventions (shared with `fd_jax.render.camera`):
   * World coordinates in metres with OpenCV-like axes: x right, y DOWN, z forward. The
     floor is the plane y = 0, the ceiling y = -room height, the front wall z = 0 (behind
     the default camera) and the back wall z = room depth; side walls at x = -+width / 2.
   * Cameras: `viewmat [4,4]` world-to-camera, intrinsics in pixels, pixel (u, v) centred at
     (u + 0.5, v + 0.5). Any object with `fx, fy, cx, cy, viewmat, width, height`
-    (e.g. `fd_jax.camera.Camera`) is accepted; fields are read with `np.asarray`.
+    (e.g. `fd_jax.render.camera.Camera`) is accepted; fields are read with `np.asarray`.
   * `render_view` returns `rgb [H,W,3] float32` in [0, 1] (sRGB-encoded display values;
     the supersamples are blurred by a Gaussian camera PSF and averaged in LINEAR colour
     before encoding) and
@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 import cv2
 import numpy as np
 
-from fd_jax import camera as camera_lib
+from fd_jax.render import camera as camera_lib
 
 __all__ = [
     "Room",
@@ -1316,7 +1316,7 @@ def render_view(room: Room, camera, *, supersample: int = 3, psf_sigma_px: float
 
   Args:
     room: from `make_room`.
-    camera: `fd_jax.camera.Camera` (or anything with its fields); must be inside the room.
+    camera: `fd_jax.render.camera.Camera` (or anything with its fields); must be inside the room.
     supersample: s >= 1, samples per pixel along each axis.
     psf_sigma_px: standard deviation of the camera PSF in output pixels (>= 0).
 

@@ -42,8 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fd_jax import gaussians as gs
-from fd_jax import sh as sh_lib
+from fd_jax.render import gaussians as gs
+from fd_jax.render import sh as sh_lib
 
 __all__ = [
     "RasterOutput",

@@ -14,14 +14,14 @@ record means the (method, scene) is complete and a re-run skips it):
   W/runs/{m}/{s}/                          the pipeline's own workdir (pipeline methods)
 
 Method kinds (`Method.kind`):
-  pipeline         the full FlashDreamer loop (fd_jax.pipeline) with the method's config
+  pipeline         the full FlashDreamer loop (fd_jax.completion.pipeline) with the method's config
                    overrides; the final scene is rendered at each angle.
   flash3d_only     the input-only scene R0 rendered at each angle; holes stay black.
   warp_inpaint_2d  no 3D merge: R0's render at each angle with its hole inpainted
                    directly (the pipeline's inpainter and prompt), angle by angle.
 The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
 `mask.alpha_threshold`), the same region for every method of a scene.
-`fd_jax.eval_table` turns the records into the table.
+`fd_jax.evaluation.table` turns the records into the table.
 """
 
 from __future__ import annotations
@@ -36,14 +36,14 @@ import jax
 import numpy as np
 
 from fd_jax import backends
-from fd_jax import camera as camera_lib
-from fd_jax import inputs
-from fd_jax import io as io_lib
-from fd_jax import masking
-from fd_jax import metrics
-from fd_jax import pipeline
-from fd_jax import replica
+from fd_jax.completion import masking, pipeline
+from fd_jax.data import inputs, replica
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.evaluation import metrics
+from fd_jax.evaluation import table as eval_table
+from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
+from fd_jax.render import camera as camera_lib
 
 __all__ = ["KINDS", "Method", "parse_method", "methods_from_config", "apply_overrides",
            "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
@@ -143,11 +143,6 @@ def select_scenes(root: str, data_cfg) -> list[str]:
   return out
 
 
-def angle_key(angle: float) -> str:
-  """'-30', '+10': the folder and table key of an angle."""
-  return f"{int(round(angle)):+03d}"
-
-
 def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, int]:
   """Every input and ground-truth file of `scenes` exists and all share one size.
 
@@ -183,18 +178,6 @@ def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, in
     if lacking:
       raise UserError(f"{path} has no caption for {', '.join(f'{s}_4.jpg' for s in lacking)}")
   return size
-
-
-def record_path(workdir, method, scene):
-  return os.path.join(workdir, "records", method, f"{scene}.json")
-
-
-def result_path(workdir, method, angle, scene):
-  return os.path.join(workdir, "results", method, angle_key(angle), f"{scene}.png")
-
-
-def feature_path(workdir, extractor, method, scene):
-  return os.path.join(workdir, "features", extractor, method, f"{scene}.npz")
 
 
 class SceneEvaluator:
@@ -318,7 +301,7 @@ class SceneEvaluator:
     truth = self.truth(scene)
     clip = None
     if self.clip is not None:
-      from fd_jax import features  # pylint: disable=g-import-not-at-top
+      from fd_jax.evaluation import features  # pylint: disable=g-import-not-at-top
       text = self.clip.text([caption])
       clip = features.clip_score(self.clip(images), np.repeat(text, len(images), 0))
     per_angle = {}
@@ -340,7 +323,7 @@ class SceneEvaluator:
 
 def _extractors(metrics_cfg, log):
   """({name: FeatureExtractor}, CLIPEmbedder or None) from `config.metrics`."""
-  from fd_jax import features  # pylint: disable=g-import-not-at-top
+  from fd_jax.evaluation import features  # pylint: disable=g-import-not-at-top
   name = str(metrics_cfg.fid_extractor)
   extractors = {}
   if name == "auto":
@@ -384,7 +367,6 @@ def dataset_root(config, workdir: str) -> str:
 def run(config, workdir: str) -> dict | None:
   """Evaluates `config.methods` on this shard's scenes; returns the table (one shard)
   or None (several shards: assemble them with experiments/merge_results.py)."""
-  from fd_jax import eval_table  # pylint: disable=g-import-not-at-top
   angles = [float(a) for a in config.eval.angles]
   bad = [a for a in angles if a not in replica.ANGLES]
   if bad or not angles:

@@ -1,4 +1,4 @@
-"""The evaluation table: per-scene records (fd_jax.evaluation) -> table.json, table.md, plot.png.
+"""The evaluation table: per-scene records (fd_jax.evaluation.runner) -> table.json, table.md, plot.png.
 
   table[method][angle] = {"fid", "kid", "kid_std", "clip", "psnr", "ssim", "psnr_hole",
                           "n"}   (angle keys '-30', '+10', ...)
@@ -19,10 +19,10 @@ import os
 
 import numpy as np
 
-from fd_jax import distribution_metrics as dm
-from fd_jax import evaluation
-from fd_jax import io as io_lib
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.evaluation import distribution_metrics as dm
+from fd_jax.evaluation import layout
 
 __all__ = ["METRICS", "load_records", "expected_scenes", "assemble", "write_table", "to_markdown", "plot"]
 
@@ -51,7 +51,7 @@ def _features(workdir, extractor, method, scenes):
   """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
   rows = []
   for s in scenes:
-    path = evaluation.feature_path(workdir, extractor, method, s)
+    path = layout.feature_path(workdir, extractor, method, s)
     if not os.path.isfile(path):
       return None
     with np.load(path) as z:
@@ -103,7 +103,7 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
       real = _features(workdir, extractor, "_gt", scenes)
     table[m] = {}
     for i, a in enumerate(angles):
-      k = evaluation.angle_key(a)
+      k = layout.angle_key(a)
       rows = [recs[s]["angles"][k] for s in scenes if k in recs[s]["angles"]]
       cell = {name: _mean([r.get(name) for r in rows]) for name in ("psnr", "ssim", "psnr_hole")}
       cell["clip"] = _mean([r.get("clip") for r in rows])

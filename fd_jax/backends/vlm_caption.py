@@ -21,7 +21,7 @@ import re
 
 import numpy as np
 
-from fd_jax import torch_device
+from fd_jax.backends import torch_device
 from fd_jax.errors import UserError
 
 __all__ = ["STYLES", "build_question", "clean_caption", "VLMCaptioner", "make_vlm"]
@@ -112,8 +112,10 @@ class VLMCaptioner:
 
 
 def _load(path, dtype, device):
-  from transformers import AutoModelForImageTextToText  # pylint: disable=g-import-not-at-top
-  from transformers import AutoProcessor  # pylint: disable=g-import-not-at-top
+  from transformers import (
+    AutoModelForImageTextToText,  # pylint: disable=g-import-not-at-top
+    AutoProcessor,  # pylint: disable=g-import-not-at-top
+  )
   processor, model = torch_device.load_pretrained(
       path, what="an image-text-to-text model", processor_cls=AutoProcessor,
       model_cls=AutoModelForImageTextToText, dtype=dtype)

@@ -11,7 +11,7 @@ Official names (`GaussianPredictor.state_dict()` of github.com/eldar/flash3d, P 
 Tensors are float32; convolution weights OIHW there, HWIO here. Known keys that are not
 parameters of the forward pass are ignored (see `IGNORED`); anything else is "unknown".
 
-The `.npz` holds one array per `fd_jax.flash3d.param_shapes` key ("encoder/conv1/w", ...)
+The `.npz` holds one array per `fd_jax.completion.flash3d.param_shapes` key ("encoder/conv1/w", ...)
 and `__manifest__`, a JSON string: {"format": FORMAT, "version": VERSION, "layers": L,
 "shapes": {key: shape}, "source": {...}}. `load_params` checks it against the
 architecture and raises `UserError` naming the first problem.
@@ -25,8 +25,8 @@ import re
 
 import numpy as np
 
-from fd_jax import flash3d
-from fd_jax import io as io_lib
+from fd_jax.completion import flash3d
+from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 
 __all__ = [
@@ -37,11 +37,12 @@ __all__ = [
     "official_names",
     "checkpoint_layers",
     "convert_state_dict",
+    "predictor_from_config",
     "save_params",
     "load_params",
 ]
 
-FORMAT = "fd_jax.flash3d"
+FORMAT = "fd_jax.completion.flash3d"
 VERSION = 1
 PREFIX = "models.unidepth_extended."
 MANIFEST_KEY = "__manifest__"
@@ -196,3 +197,14 @@ def load_params(path: str):
     if arrays[key].dtype != np.float32:
       raise UserError(f"{path}: {key} is {arrays[key].dtype}, expected float32; {fix}")
   return flash3d.unflatten(arrays), manifest
+
+
+def predictor_from_config(config) -> flash3d.Flash3DPredictor:
+  """The registry entry: `predictor.params` (.npz), `predictor.flash3d_layers`, `input.pad`."""
+  path = config.predictor.params
+  if not path:
+    raise UserError("predictor.backend=flash3d needs --config.predictor.params=FILE.npz "
+                    "(convert the official checkpoint with experiments/convert_flash3d.py)")
+  params, _ = load_params(path)
+  return flash3d.Flash3DPredictor(params, pad=int(config.input.pad),
+                          layers=int(config.predictor.flash3d_layers))

@@ -1,7 +1,7 @@
 """Shared plumbing of the torch-based host backends: extras, devices, dtypes, model folders.
 
-Every real-model backend (fd_jax.diffusion_inpaint, fd_jax.vlm_caption,
-fd_jax.learned_depth) loads weights from a local folder only: `local_files_only=True`
+Every real-model backend (fd_jax.backends.diffusion_inpaint, fd_jax.backends.vlm_caption,
+fd_jax.backends.learned_depth) loads weights from a local folder only: `local_files_only=True`
 on every `from_pretrained` and the Hugging Face hub switched offline for the call
 (`offline_hub`), so a missing file is a `UserError` naming the folder, never a
 download. Devices are 'cpu', 'cuda', 'cuda:N' or 'auto' (cuda when available);

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from fd_jax import backends
-from fd_jax import torch_device
+from fd_jax.backends import torch_device
 from fd_jax.errors import UserError
 
 __all__ = [

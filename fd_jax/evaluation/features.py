@@ -132,7 +132,7 @@ class CLIPEmbedder:
     except ImportError:
       raise UserError("the clip extractor needs transformers (the [metrics] extra): "
                       "pip install -e '.[metrics]'") from None
-    from fd_jax import torch_device  # pylint: disable=g-import-not-at-top
+    from fd_jax.backends import torch_device  # pylint: disable=g-import-not-at-top
     self._torch = torch
     self.device = device
     self.processor, self.model = torch_device.load_pretrained(

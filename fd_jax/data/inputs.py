@@ -16,11 +16,10 @@ import os
 import cv2
 import numpy as np
 
-from fd_jax import camera as camera_lib
-from fd_jax import io as io_lib
-from fd_jax import replica
-from fd_jax import synthetic
+from fd_jax.data import io as io_lib
+from fd_jax.data import replica, synthetic
 from fd_jax.errors import UserError
+from fd_jax.render import camera as camera_lib
 
 __all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth"]
 

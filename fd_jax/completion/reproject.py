@@ -11,7 +11,7 @@
   interpolation instead (sharper: 36 vs 34.5 dB for a 20 degree warp of the demo).
 
   Shapes: images [H, W, 3] float32; depths [H, W] camera z in metres; cameras are
-  `fd_jax.camera.Camera` (world-to-camera viewmats, pixel centres at +0.5). Source
+  `fd_jax.render.camera.Camera` (world-to-camera viewmats, pixel centres at +0.5). Source
   and target may have different sizes and intrinsics.
 """
 
@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from fd_jax import camera as camera_lib
-from fd_jax import predictor
+from fd_jax.completion import predictor
+from fd_jax.render import camera as camera_lib
 
 __all__ = ["backward_warp"]
 

@@ -1,0 +1,80 @@
+"""Registries: a config string -> a factory `factory(config) -> backend`.
+
+An unknown name raises a `UserError` listing the known ones. Real-model backends
+(diffusion, VLMs, learned depth, PatchMatch) live in their own modules and need
+optional extras; they register here through `_lazy`, which imports the module only
+when the backend is built and turns a missing extra into a `UserError` naming it, so
+this module (and the core) never imports torch, diffusers or transformers.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from typing import Callable
+
+from fd_jax.backends.basic import (
+  ConstantDepth,
+  FileDepth,
+  MappingCaptioner,
+  OpenCVInpainter,
+  RenderedDepth,
+  StaticCaptioner,
+)
+from fd_jax.errors import UserError
+
+__all__ = ["CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "check_backend_name", "make_backend"]
+
+
+def _lazy(module: str, factory: str, *, key: str, name: str, extra: str,
+          needs: tuple[str, ...]) -> Callable:
+  """A factory that checks the extra, imports `fd_jax.backends.<module>` and calls its `factory`."""
+
+  def make(config):
+    from fd_jax.backends import torch_device  # pylint: disable=g-import-not-at-top
+    torch_device.require_extra(needs, extra=extra, what=f"{key}.backend={name}")
+    return getattr(importlib.import_module(f"fd_jax.backends.{module}"), factory)(config)
+
+  return make
+
+
+_TORCH = ("torch", "transformers")
+
+CAPTIONERS: dict[str, Callable] = {
+    "static": lambda c: StaticCaptioner(c.caption.prompt),
+    # In the Replica-20 layout the mapping sits at input/image_prompt_mapping.json.
+    "mapping": lambda c: MappingCaptioner(c.caption.mapping_file or (
+        os.path.join(c.input.dataset, "input", "image_prompt_mapping.json")
+        if c.input.dataset else "")),
+    "transformers_vlm": _lazy("vlm_caption", "make_vlm", key="caption",
+                              name="transformers_vlm", extra="vlm", needs=_TORCH),
+}
+INPAINTERS: dict[str, Callable] = {
+    "opencv_telea": lambda c: OpenCVInpainter("telea", c.inpaint.radius),
+    "opencv_ns": lambda c: OpenCVInpainter("ns", c.inpaint.radius),
+    "patchmatch": _lazy("patchmatch_inpaint", "make_patchmatch", key="inpaint",
+                        name="patchmatch", extra="patchmatch", needs=("patchmatch",)),
+    "sd2_inpaint": _lazy("diffusion_inpaint", "make_sd2", key="inpaint", name="sd2_inpaint",
+                         extra="diffusion", needs=_TORCH + ("diffusers",)),
+    "sdxl_inpaint": _lazy("diffusion_inpaint", "make_sdxl", key="inpaint",
+                          name="sdxl_inpaint", extra="diffusion", needs=_TORCH + ("diffusers",)),
+}
+DEPTH_ESTIMATORS: dict[str, Callable] = {
+    "rendered": lambda c: RenderedDepth(),
+    "constant": lambda c: ConstantDepth(c.depth.constant),
+    "file": lambda c: FileDepth(c.input.depth, c.input.depth_png_scale),
+    "transformers_depth": _lazy("learned_depth", "make_depth", key="depth",
+                                name="transformers_depth", extra="depth", needs=_TORCH),
+}
+
+
+def check_backend_name(registry: dict[str, Callable], kind: str, name: str) -> None:
+  """Unknown names are a UserError listing the choices."""
+  if name not in registry:
+    raise UserError(f"unknown {kind} backend {name!r}; choose one of {sorted(registry)}")
+
+
+def make_backend(registry: dict[str, Callable], kind: str, name: str, config):
+  """Instantiates `name` from `registry` (see `check_backend_name`)."""
+  check_backend_name(registry, kind, name)
+  return registry[name](config)

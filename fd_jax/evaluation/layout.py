@@ -1,0 +1,29 @@
+"""Where an evaluation workdir keeps things (shared by the runner and the table):
+  records/{method}/{scene}.json            per-scene metrics
+  results/{method}/{angle}/{scene}.png     each method's render at each angle
+  features/{extractor}/{method}/{scene}.npz  FID / CLIP features of those renders
+Angles are keyed '-30', '+10' (`angle_key`).
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["angle_key", "record_path", "result_path", "feature_path"]
+
+
+def angle_key(angle: float) -> str:
+  """'-30', '+10': the folder and table key of an angle."""
+  return f"{int(round(angle)):+03d}"
+
+
+def record_path(workdir, method, scene):
+  return os.path.join(workdir, "records", method, f"{scene}.json")
+
+
+def result_path(workdir, method, angle, scene):
+  return os.path.join(workdir, "results", method, angle_key(angle), f"{scene}.png")
+
+
+def feature_path(workdir, extractor, method, scene):
+  return os.path.join(workdir, "features", extractor, method, f"{scene}.npz")
