@@ -2,15 +2,19 @@
 
 Launch (the embedded synthetic room, no downloads):
   python experiments/complete_scene.py --workdir runs/demo
-Variants: `--config configs/default.py:smoke` (seconds), `:paper` (published settings).
+Variants, combinable left to right: `--config configs/default.py:smoke` (seconds),
+`:paper` (published settings), `:paper,smoke` (published settings at smoke size).
 Override any field: `--config.schedule.angles='(10,-10,20,-20)' --config.seed=3`.
+Other configs import this module (`from configs import default`).
 """
 
 import ml_collections
 
+import configs
 
-def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
-  """Returns the config; `variant` is one of None, 'smoke', 'paper'."""
+
+def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
+  """Returns the config with `variants` (comma-separated names of VARIANTS) applied."""
   c = ml_collections.ConfigDict()
   c.seed = 0
 
@@ -149,26 +153,33 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
   # views expose the geometry of completed regions, which pure rotations cannot.
   c.output.eval_backward = 0.0
+  return configs.apply_variants(c, variants, VARIANTS)
 
-  if variant == "smoke":
-    c.input.width, c.input.height = 128, 72
-    c.schedule.angles = (10.0, -10.0)
-    c.optimise.iters = 5
-    c.optimise.final_iters = 5
-    c.output.turntable_frames = 6
-  elif variant == "paper":
-    c.input.width, c.input.height = 576, 320
-    c.input.pad = 32
-    c.predictor.sh_degree = 1
-    c.optimise.iters = 100
-    c.optimise.frames_per_iter = 0
-    c.optimise.final_iters = 0
-    c.optimise.lr_means = c.optimise.lr_quats = c.optimise.lr_log_scales = 1e-3
-    c.optimise.lr_opacity = c.optimise.lr_sh = 1e-3
-    c.depth.align = False
-    c.mask.dilate_px = 0
-    c.reproject.enabled = False  # the published code supervises with the raw render
-    c.render.eps2d = 0.3  # the 3DGS / gsplat value
-  elif variant is not None:
-    raise ValueError(f"unknown config variant {variant!r}; use smoke or paper")
-  return c
+
+def smoke(c: ml_collections.ConfigDict) -> None:
+  """A seconds-long run: 128x72, two poses, short optimisation."""
+  c.input.width, c.input.height = 128, 72
+  c.schedule.angles = (10.0, -10.0)
+  c.optimise.iters = 5
+  c.optimise.final_iters = 5
+  c.output.turntable_frames = 6
+
+
+def paper(c: ml_collections.ConfigDict) -> None:
+  """The published settings: 576x320 with a 32 px border, Adam lr 1e-3 x 100 per merge
+  over every frame, no depth alignment, no hole dilation, raw-render supervision."""
+  c.input.width, c.input.height = 576, 320
+  c.input.pad = 32
+  c.predictor.sh_degree = 1
+  c.optimise.iters = 100
+  c.optimise.frames_per_iter = 0
+  c.optimise.final_iters = 0
+  c.optimise.lr_means = c.optimise.lr_quats = c.optimise.lr_log_scales = 1e-3
+  c.optimise.lr_opacity = c.optimise.lr_sh = 1e-3
+  c.depth.align = False
+  c.mask.dilate_px = 0
+  c.reproject.enabled = False  # the published code supervises with the raw render
+  c.render.eps2d = 0.3  # the 3DGS / gsplat value
+
+
+VARIANTS = {"smoke": smoke, "paper": paper}

@@ -10,22 +10,21 @@ r"""Evaluation on a folder in the Replica-20 layout (the paper's protocol, Table
 Every pipeline field is under `pipeline`, e.g. --config.pipeline.inpaint.backend=opencv_ns.
 """
 
-import importlib.util
-import os
-
 import ml_collections
 
-
-def _default_config():
-  path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "default.py")
-  spec = importlib.util.spec_from_file_location("fd_jax_default_config", path)
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module.get_config()
+import configs
+from configs import default
 
 
-def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
-  """The evaluation config; `variant` None or 'smoke' (3 scenes, short runs)."""
+def method(kind: str, **pipeline) -> ml_collections.ConfigDict:
+  """An evaluation method: a `kind` (pipeline, flash3d_only, warp_inpaint_2d,
+  warp_homography) and overrides of the `pipeline` config as nested dicts, e.g.
+  `method("pipeline", depth=dict(align=False))`."""
+  return ml_collections.ConfigDict({"kind": kind, "pipeline": pipeline})
+
+
+def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
+  """The evaluation config with `variants` (names of VARIANTS, comma-separated) applied."""
   c = ml_collections.ConfigDict()
   c.seed = 0
 
@@ -40,30 +39,32 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.data.synthetic_height = 340
   c.data.synthetic_supersample = 3
 
-  # Methods to run, comma-separated names of `variants`.
+  # Methods to run: comma-separated names of `variants`.
   c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d"
-  # name -> "kind" or "kind: pipeline.key=value; ..." (kinds: pipeline, flash3d_only,
-  # warp_inpaint_2d; keys are fields of `pipeline` below, values Python literals).
+  # name -> method(kind, **overrides of `pipeline` below). Kinds: pipeline (the full loop),
+  # flash3d_only (R0 rendered, holes left), warp_inpaint_2d (I0 forward-warped by its
+  # depth, holes inpainted).
   c.variants = ml_collections.ConfigDict()
   v = c.variants
-  v.flashdreamer = "pipeline"
-  v.flash3d_only = "flash3d_only"
-  v.warp_inpaint_2d = "warp_inpaint_2d"
-  v.step5 = "pipeline: schedule.preset=outward5"  # 5 degree increments (12 merges)
-  v.no_optimise = "pipeline: optimise.enabled=False"  # merge without Adam
-  v.no_align = "pipeline: depth.align=False"
+  v.flashdreamer = method("pipeline")
+  v.flash3d_only = method("flash3d_only")
+  v.warp_inpaint_2d = method("warp_inpaint_2d")
+  v.step5 = method("pipeline", schedule=dict(preset="outward5"))  # 5 degree increments
+  v.no_optimise = method("pipeline", optimise=dict(enabled=False))  # merge without Adam
+  v.no_align = method("pipeline", depth=dict(align=False))
   # Depth alignment matters when new-view depth has a scale error: a constant depth
   # plane with and without the scale fit to the scene.
-  v.const_depth = "pipeline: depth.backend=constant"
-  v.const_depth_no_align = "pipeline: depth.backend=constant; depth.align=False"
-  v.inpaint_ns = "pipeline: inpaint.backend=opencv_ns"
-  v.inpaint_telea = "pipeline: inpaint.backend=opencv_telea"
+  v.const_depth = method("pipeline", depth=dict(backend="constant"))
+  v.const_depth_no_align = method("pipeline", depth=dict(backend="constant", align=False))
+  v.inpaint_ns = method("pipeline", inpaint=dict(backend="opencv_ns"))
+  v.inpaint_telea = method("pipeline", inpaint=dict(backend="opencv_telea"))
   # Prompt length (only diffusion inpainters read the prompt): a short fixed caption vs
   # the dataset's caption mapping.
-  v.prompt_short = "pipeline: caption.backend=static; caption.prompt='a room'"
-  v.prompt_long = "pipeline: caption.backend=mapping"
-  v.published = ("pipeline: depth.align=False; mask.dilate_px=0; reproject.enabled=False; "
-                 "render.eps2d=0.3; optimise.frames_per_iter=0; optimise.final_iters=0")
+  v.prompt_short = method("pipeline", caption=dict(backend="static", prompt="a room"))
+  v.prompt_long = method("pipeline", caption=dict(backend="mapping"))
+  v.published = method("pipeline", depth=dict(align=False), mask=dict(dilate_px=0),
+                       reproject=dict(enabled=False), render=dict(eps2d=0.3),
+                       optimise=dict(frames_per_iter=0, final_iters=0))
 
   c.eval = ml_collections.ConfigDict()
   c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
@@ -79,17 +80,27 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
   c.metrics.batch_size = 16
 
   # The pipeline every `pipeline` method runs (configs/default.py), changed for evaluation:
-  c.pipeline = _default_config()
+  c.pipeline = default.get_config()
   p = c.pipeline
   p.input.crop_multiple = 1  # model the whole ground-truth frame (no centre crop)
   p.caption.backend = "mapping"  # input/image_prompt_mapping.json of the dataset
   p.output.turntable = False
-  if variant == "smoke":
-    c.data.num_scenes = 3
-    c.metrics.fid_extractor = "auto"
-    p.input.width, p.input.height = 128, 72
-    p.optimise.iters = 5
-    p.optimise.final_iters = 5
-  elif variant is not None:
-    raise ValueError(f"unknown config variant {variant!r}; use smoke")
-  return c
+  return configs.apply_variants(c, variants, VARIANTS)
+
+
+def smoke(c: ml_collections.ConfigDict) -> None:
+  """3 scenes, 128x72 pipeline, short optimisation, FID only when the extra is there."""
+  c.data.num_scenes = 3
+  c.metrics.fid_extractor = "auto"
+  p = c.pipeline
+  p.input.width, p.input.height = 128, 72
+  p.optimise.iters = 5
+  p.optimise.final_iters = 5
+
+
+def paper(c: ml_collections.ConfigDict) -> None:
+  """Every pipeline method with the published settings (configs/default.py:paper)."""
+  default.paper(c.pipeline)
+
+
+VARIANTS = {"smoke": smoke, "paper": paper}

@@ -7,32 +7,41 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from configs import default, eval_replica20, eval_synthetic
 from fd_jax.data import replica
 from fd_jax.errors import UserError
 from fd_jax.evaluation import runner as evaluation
 
 
 def _eval_config(variant=None):
-  import importlib.util  # pylint: disable=g-import-not-at-top
-  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-  spec = importlib.util.spec_from_file_location("eval_cfg", os.path.join(root, "configs",
-                                                                         "eval_synthetic.py"))
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module.get_config(variant)
+  return eval_synthetic.get_config(variant)
 
 
-def test_parse_method_kinds_and_overrides():
-  m = evaluation.parse_method("x", "pipeline: depth.align=False; schedule.preset=outward5;"
-                              " caption.prompt='a big room'; schedule.angles=(10, -10)")
+def test_method_kinds_and_overrides():
+  m = evaluation.method_from_config("x", eval_replica20.method(
+      "pipeline", depth=dict(align=False), schedule=dict(preset="outward5", angles=(10, -10)),
+      caption=dict(prompt="a big room")))
   assert m.kind == "pipeline"
   assert m.overrides == (("depth.align", False), ("schedule.preset", "outward5"),
-                         ("caption.prompt", "a big room"), ("schedule.angles", (10, -10)))
-  assert evaluation.parse_method("b", "flash3d_only") == evaluation.Method("b", "flash3d_only")
+                         ("schedule.angles", (10, -10)), ("caption.prompt", "a big room"))
+  assert evaluation.method_from_config(
+      "b", eval_replica20.method("flash3d_only")) == evaluation.Method("b", "flash3d_only")
   with pytest.raises(UserError, match="unknown kind 'nerf'"):
-    evaluation.parse_method("n", "nerf")
-  with pytest.raises(UserError, match="not key=value"):
-    evaluation.parse_method("n", "pipeline: depth.align")
+    evaluation.method_from_config("n", eval_replica20.method("nerf"))
+  with pytest.raises(UserError, match="config dict with a 'kind'"):
+    evaluation.method_from_config("n", "pipeline: depth.align")
+  with pytest.raises(UserError, match="unknown entries"):
+    evaluation.method_from_config("n", {"kind": "pipeline", "depth": {"align": False}})
+
+
+def test_variants_combine_left_to_right():
+  c = eval_replica20.get_config("paper,smoke")
+  assert (c.pipeline.input.width, c.pipeline.input.pad, c.data.num_scenes) == (128, 32, 3)
+  assert c.pipeline.optimise.iters == 5 and c.pipeline.render.eps2d == 0.3
+  c = default.get_config("smoke,paper")
+  assert c.input.width == 576 and c.optimise.iters == 100
+  with pytest.raises(ValueError, match="unknown config variant 'fast'"):
+    default.get_config("smoke,fast")
 
 
 def test_every_configured_variant_applies_to_the_pipeline_config():
@@ -174,7 +183,7 @@ def test_baselines_on_a_tiny_scene(tmp_path):
                                  log=lambda m: None)
   recs = {}
   for name in ("flash3d_only", "warp_inpaint_2d"):
-    m = evaluation.parse_method(name, name)
+    m = evaluation.method_from_config(name, eval_replica20.method(name))
     recs[name] = ev.run(c.pipeline, m, "5", seed=0)
     for a in (-30.0, 20.0):
       path = evaluation.result_path(str(tmp_path / "w"), name, a, "5")
@@ -196,6 +205,7 @@ def test_baselines_on_a_tiny_scene(tmp_path):
       (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
   # A record makes a re-run skip the work.
   mtime = os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only", "5"))
-  ev.run(c.pipeline, evaluation.parse_method("flash3d_only", "flash3d_only"), "5", seed=0)
+  ev.run(c.pipeline, evaluation.method_from_config("flash3d_only", eval_replica20.method("flash3d_only")),
+         "5", seed=0)
   assert os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only",
                                                  "5")) == mtime

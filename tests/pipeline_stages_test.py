@@ -126,14 +126,8 @@ def test_ssim_matches_skimage():
 
 
 def _default_config():
-  import importlib.util  # pylint: disable=g-import-not-at-top
-  import os  # pylint: disable=g-import-not-at-top
-  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs",
-                      "default.py")
-  spec = importlib.util.spec_from_file_location("default_cfg", path)
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module.get_config("smoke")
+  from configs import default  # pylint: disable=g-import-not-at-top
+  return default.get_config("smoke")
 
 
 def test_initial_scene_depth_sources():

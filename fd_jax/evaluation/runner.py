@@ -26,17 +26,18 @@ The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import json
 import os
 import time
 
 import jax
+import ml_collections
 import numpy as np
 
 from fd_jax import backends
-from fd_jax.completion import masking, pipeline
+from fd_jax.completion import masking, pipeline, stages
+from fd_jax.completion.renderer import Renderer
 from fd_jax.data import inputs, replica
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
@@ -45,7 +46,7 @@ from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
 from fd_jax.render import camera as camera_lib
 
-__all__ = ["KINDS", "Method", "parse_method", "methods_from_config", "apply_overrides",
+__all__ = ["KINDS", "Method", "method_from_config", "methods_from_config", "apply_overrides",
            "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
            "record_path", "result_path", "feature_path"]
 
@@ -61,23 +62,31 @@ class Method:
   overrides: tuple[tuple[str, object], ...] = ()
 
 
-def parse_method(name: str, spec: str) -> Method:
-  """'kind' or 'kind: key=value; key=value' (values are Python literals or bare words)."""
-  kind, _, rest = str(spec).partition(":")
-  kind = kind.strip()
+def _flatten(tree, prefix: str = "") -> list[tuple[str, object]]:
+  """Nested dicts -> [(dotted key, leaf value)], in insertion order."""
+  out = []
+  for k, v in tree.items():
+    if isinstance(v, (dict, ml_collections.ConfigDict)):
+      out += _flatten(v, f"{prefix}{k}.")
+    else:
+      out.append((f"{prefix}{k}", v))
+  return out
+
+
+def method_from_config(name: str, spec) -> Method:
+  """A `Method` from a config entry {"kind": ..., "pipeline": {section: {field: value}}}
+  (`configs.eval_replica20.method`)."""
+  if not isinstance(spec, (dict, ml_collections.ConfigDict)) or "kind" not in spec:
+    raise UserError(f"method {name!r} must be a config dict with a 'kind' (see "
+                    "configs/eval_replica20.py `method`), got {spec!r}")
+  kind = str(spec["kind"])
   if kind not in KINDS:
     raise UserError(f"method {name!r}: unknown kind {kind!r}; use one of {', '.join(KINDS)}")
-  overrides = []
-  for item in filter(None, (x.strip() for x in rest.split(";"))):
-    key, eq, value = item.partition("=")
-    if not eq or not key.strip():
-      raise UserError(f"method {name!r}: override {item!r} is not key=value")
-    try:
-      parsed = ast.literal_eval(value.strip())
-    except (ValueError, SyntaxError):
-      parsed = value.strip()  # a bare word such as opencv_ns
-    overrides.append((key.strip(), parsed))
-  return Method(name, kind, tuple(overrides))
+  unknown = sorted(set(spec) - {"kind", "pipeline"})
+  if unknown:
+    raise UserError(f"method {name!r}: unknown entries {unknown}; a method has 'kind' and "
+                    "'pipeline' (overrides)")
+  return Method(name, kind, tuple(_flatten(spec.get("pipeline", {}))))
 
 
 def methods_from_config(config) -> list[Method]:
@@ -92,7 +101,7 @@ def methods_from_config(config) -> list[Method]:
   for n in names:
     if n not in config.variants:
       raise UserError(f"unknown method {n!r}; the config defines {', '.join(config.variants)}")
-    m = parse_method(n, config.variants[n])
+    m = method_from_config(n, config.variants[n])
     apply_overrides(config.pipeline, m.overrides)  # checks every key now
     out.append(m)
   return out
@@ -228,7 +237,7 @@ class SceneEvaluator:
     return [camera_lib.rotate_yaw(cam, a) for a in self.angles]
 
   def _initial(self, cfg, view):
-    scene0, _ = pipeline.initial_scene(cfg, view, pipeline.make_predictor(cfg))
+    scene0, _ = stages.initial_scene(cfg, view, stages.make_predictor(cfg))
     return scene0
 
   def run(self, pipeline_config, method: Method, scene: str, *, seed: int) -> dict:
@@ -243,14 +252,12 @@ class SceneEvaluator:
     settings = (cfg.render.tile_size, cfg.render.eps2d, cfg.render.capacity_margin,
                 tuple(cfg.render.background))
     if settings not in self._renderers:
-      self._renderers[settings] = pipeline.Renderer(cfg)
+      self._renderers[settings] = Renderer(cfg)
     renderer = self._renderers[settings]
     if method.kind == "pipeline":
       run_dir = os.path.join(self.workdir, "runs", method.name, scene)
       done = pipeline.complete(cfg, run_dir, renderer=renderer)
-      final, r0 = done.scene, done.initial_scene
-      with open(os.path.join(run_dir, "caption.txt"), encoding="utf-8") as f:
-        caption = f.read().strip()
+      final, r0, caption = done.scene, done.initial_scene, done.caption
     else:
       view = inputs.load_input(cfg.input, [])
       caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,

@@ -1,0 +1,76 @@
+"""`Renderer`: the rasterizer with host-side capacity planning and a compiled-function cache.
+
+Every stage that renders (observe, fit, outputs, evaluation) shares one `Renderer`, so each
+(image size, capacity) compiles once per process. Capacities are planned on the host from
+the scene (`fd_jax.plan_capacity`), bucketed up by `render.capacity_margin`, and per image
+size they only grow, so repeated calls reuse the compiled code.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fd_jax.completion import optimise
+from fd_jax.render import gaussians as gs
+from fd_jax.render import rasterizer
+
+__all__ = ["Renderer"]
+
+
+class Renderer:
+  """`renderer(scene, camera)` -> the rasterizer output as numpy (rgb [H, W, 3], alpha
+  [H, W], depth [H, W] expected depth / alpha); see `fd_jax.render.rasterizer`."""
+
+  def __init__(self, config):
+    self.tile_size = int(config.render.tile_size)
+    self.eps2d = float(config.render.eps2d)
+    self.margin = float(config.render.capacity_margin)
+    self.background = tuple(float(b) for b in config.render.background)
+    self._jitted = {}
+    self._steps = {}
+    self._caps = {}  # (width, height) -> Capacity
+
+  def capacity(self, scene, cameras) -> rasterizer.Capacity:
+    """A capacity that holds `scene` at every camera of `cameras` (all of one size)."""
+    means, quats, scales, opacities, _ = gs.activated(scene)
+    caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
+                                     width=c.width, height=c.height, tile_size=self.tile_size,
+                                     eps2d=self.eps2d)
+            for c in cameras]
+    need = rasterizer.Capacity(max(c.max_intersections for c in caps),
+                               max(c.tile_capacity for c in caps))
+    size = (cameras[0].width, cameras[0].height)
+    cap = self._caps.get(size, rasterizer.Capacity(0, 0))
+    if need.max_intersections > cap.max_intersections or (
+        need.tile_capacity > cap.tile_capacity):
+      cap = rasterizer.Capacity(
+          max(cap.max_intersections, int(need.max_intersections * self.margin)),
+          max(cap.tile_capacity, int(need.tile_capacity * self.margin)))
+      self._caps[size] = cap
+    return cap
+
+  def render_kwargs(self, cap: rasterizer.Capacity) -> dict:
+    """The static keyword arguments of `fd_jax.render` at capacity `cap`."""
+    return dict(background=jnp.asarray(self.background, jnp.float32),
+                tile_size=self.tile_size, eps2d=self.eps2d,
+                tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections)
+
+  def compiled(self, name: str, key, make):
+    """A cache of compiled functions: `make()` is called once per (name, key)."""
+    if (name, key) not in self._jitted:
+      self._jitted[(name, key)] = make()
+    return self._jitted[(name, key)]
+
+  def optimise_step(self, settings: optimise.OptimiseSettings, K):
+    """(optimiser, jitted step) of `optimise.make_optimise_step`, one per settings."""
+    if settings not in self._steps:
+      self._steps[settings] = optimise.make_optimise_step(settings, K)
+    return self._steps[settings]
+
+  def __call__(self, scene, cam):
+    cap = self.capacity(scene, [cam])
+    fn = self.compiled("render", (cam.width, cam.height, cap), lambda: jax.jit(
+        lambda s, c: rasterizer.render(s, c, **self.render_kwargs(cap))))
+    return jax.tree_util.tree_map(np.asarray, fn(scene, cam))

@@ -1,0 +1,279 @@
+"""The named stages of the FlashDreamer loop, each callable on its own (one pose).
+
+  observe       (jitted)  scene at a pose -> render, coverage, hole mask, I0 re-projected
+  complete_view (host)    inpaint the hole (prompt t0) and estimate / align its depth
+  lift          (jitted)  predictor on the completed view -> keep hole pixels -> to world
+                          -> written into free slots of the fixed-capacity scene
+  fit           (jitted)  Adam blocks over every frame so far (L1)
+
+State between stages is a `RunState` (scene, frames, root key); stages return new values and
+never mutate. Images are float32 [H, W, 3] in [0, 1], masks bool [H, W], depth float32 [H, W]
+camera z in metres; cameras are `fd_jax.Camera` (OpenCV, world-to-camera; world = I0's
+camera frame). Host stages take and return numpy; jitted stages take jax arrays.
+
+Random streams (`Stream`): one `fold_in` id per stage, then the step index:
+`stream_key(root, Stream.X, step)`; host backends get `host_seed(key)`. The same
+`config.seed` therefore gives bit-identical runs, and no two (stage, step) pairs share a key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fd_jax import backends
+from fd_jax.completion import align
+from fd_jax.completion import flash3d_checkpoint
+from fd_jax.completion import masking
+from fd_jax.completion import merge
+from fd_jax.completion import optimise
+from fd_jax.completion import predictor as predictor_lib
+from fd_jax.completion import reproject
+from fd_jax.completion.renderer import Renderer
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
+from fd_jax.render import rasterizer
+
+__all__ = ["Stream", "stream_key", "host_seed", "Frame", "RunState", "Observation",
+           "CompletedView", "PREDICTORS", "make_predictor", "initial_scene", "start",
+           "observe", "complete_view", "lift", "fit"]
+
+
+class Stream(enum.IntEnum):
+  """`fold_in` ids of the random streams, one per stage (then `fold_in` of the step)."""
+
+  INPAINT = 1  # step i: the inpainter's integer seed
+  OPTIMISE = 2  # step i: frame sampling of the Adam block after merge i
+  FINAL = 3  # step 0: the final Adam block
+
+
+def stream_key(root: jax.Array, stream: Stream, step: int) -> jax.Array:
+  return jax.random.fold_in(jax.random.fold_in(root, int(stream)), int(step))
+
+
+def host_seed(key: jax.Array) -> int:
+  """A plain int seed in [0, 2^31) for a host backend (diffusion, sampling VLMs)."""
+  return int(jax.random.randint(key, (), 0, 2**31 - 1))
+
+
+class Frame(NamedTuple):
+  """A supervising view: the camera, its image [H, W, 3] (numpy) and its loss weight."""
+
+  camera: camera_lib.Camera
+  image: np.ndarray
+  weight: float
+
+
+@dataclasses.dataclass(frozen=True)
+class RunState:
+  """What passes between stages: the world-space scene (fixed capacity, validity mask),
+  the frames that supervise it (I0 first) and the run's root PRNG key."""
+
+  scene: gs.GaussianScene
+  frames: tuple[Frame, ...]
+  key: jax.Array
+
+
+class Observation(NamedTuple):
+  """`observe`'s output at one pose (numpy). `guided` is the render with observed pixels
+  replaced by I0 re-projected where it saw them (`reprojected`); `guide` that re-projection."""
+
+  rgb: np.ndarray  # [H, W, 3] the scene's render
+  alpha: np.ndarray  # [H, W]
+  depth: np.ndarray  # [H, W] expected depth / alpha
+  observed: np.ndarray  # [H, W] bool, alpha > mask.alpha_threshold
+  hole: np.ndarray  # [H, W] bool, not observed, dilated by mask.dilate_px: to inpaint
+  guided: np.ndarray  # [H, W, 3]
+  guide: np.ndarray  # [H, W, 3]
+  reprojected: np.ndarray  # [H, W] bool (all False when reproject.enabled is off)
+
+
+class CompletedView(NamedTuple):
+  """`complete_view`'s output: the inpainted image, its depth, and the depth fit (s, b)."""
+
+  image: np.ndarray  # [H, W, 3]
+  depth: np.ndarray  # [H, W]
+  depth_fit: tuple[float, float] | None
+
+
+# --- predictors and R0 -----------------------------------------------------------------
+
+PREDICTORS: dict[str, Callable] = {
+    "geometric": lambda c: predictor_lib.GeometricPredictor(
+        scale_factor=c.predictor.scale_factor, thickness=c.predictor.thickness,
+        opacity=c.predictor.opacity, sh_degree=c.predictor.sh_degree,
+        second_layer=c.predictor.second_layer,
+        second_layer_offset=c.predictor.second_layer_offset,
+        second_layer_opacity=c.predictor.second_layer_opacity),
+    "flash3d": flash3d_checkpoint.predictor_from_config,  # learned; needs predictor.params
+}
+
+
+def make_predictor(config):
+  """The `GaussianPredictor` named by `config.predictor.backend`."""
+  backends.check_backend_name(PREDICTORS, "predictor", config.predictor.backend)
+  return PREDICTORS[config.predictor.backend](config)
+
+
+def initial_scene(config, view, predict, depth_backend=None):
+  """R0 in world coordinates (= I0's camera frame) and the depth of I0 it was placed on.
+
+  I0's depth: with `depth.input_backend=model` the depth backend's estimate (made from
+  the config when `depth_backend` is None), else the given / ground-truth depth, else
+  (`constant`) a plane at `depth.constant`.
+  """
+  if config.depth.input_backend == "model":
+    if depth_backend is None:
+      depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
+                                            config.depth.backend, config)
+    depth0 = np.asarray(depth_backend(view.image), np.float32)
+  else:
+    depth0 = view.depth
+  if depth0 is None:
+    depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
+  return merge.to_world(predict(view.image, depth0, view.camera), view.camera), depth0
+
+
+def start(config, view, scene0, *, capacity: int) -> RunState:
+  """The state before the first pose: R0 in a scene of `capacity` slots (the schedule's
+  bound: fixed for the run so the jitted stages compile once), supervised by I0."""
+  return RunState(scene=gs.compact(scene0, capacity=merge.capacity_for(capacity)),
+                  frames=(Frame(view.camera, view.image,
+                                float(config.optimise.input_frame_weight)),),
+                  key=jax.random.PRNGKey(int(config.seed)))
+
+
+# --- observe ---------------------------------------------------------------------------
+
+
+def _observe(scene, cam, image0, depth0, cam0, *, render_kwargs, threshold, dilate_px,
+             reproject_enabled, rel_tol):
+  out = rasterizer.render(scene, cam, **render_kwargs)
+  observed = masking.coverage_mask(out.alpha, threshold=threshold)
+  hole = masking.dilate(~observed, pixels=dilate_px)
+  if reproject_enabled:  # observed pixels from I0 itself where it saw them
+    guide, ok = reproject.backward_warp(image0, depth0, cam0, out.depth, cam, rel_tol=rel_tol)
+    ok = ok & observed
+  else:
+    guide, ok = out.rgb, jnp.zeros_like(observed)
+  guided = jnp.where(ok[..., None], guide, out.rgb)
+  return Observation(out.rgb, out.alpha, out.depth, observed, hole, guided, guide, ok)
+
+
+def observe(config, renderer: Renderer, scene: gs.GaussianScene, cam: camera_lib.Camera,
+            view, depth0) -> Observation:
+  """Renders `scene` at `cam`, masks it and re-projects I0 (`view.image` on `depth0` at
+  `view.camera`) into what it saw. One jitted program per (size, capacity, settings)."""
+  cap = renderer.capacity(scene, [cam])
+  settings = dict(threshold=float(config.mask.alpha_threshold),
+                  dilate_px=int(config.mask.dilate_px),
+                  reproject_enabled=bool(config.reproject.enabled),
+                  rel_tol=float(config.reproject.rel_tol))
+  key = (cam.width, cam.height, cap, tuple(sorted(settings.items())))
+  fn = renderer.compiled("observe", key, lambda: jax.jit(functools.partial(
+      _observe, render_kwargs=renderer.render_kwargs(cap), **settings)))
+  out = fn(scene, cam, jnp.asarray(view.image), jnp.asarray(depth0), view.camera)
+  return Observation(*(np.asarray(x) for x in out))
+
+
+# --- complete the view (host) ----------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _aligner(fit_shift: bool, iters: int):
+  return jax.jit(functools.partial(align.align_depth, fit_shift=fit_shift, iters=iters))
+
+
+def complete_view(config, inpainter, depth_backend, obs: Observation, *, prompt: str,
+                  seed: int) -> CompletedView:
+  """Inpaints `obs.hole` of `obs.guided` guided by `prompt`, then the depth of the result
+  (`depth_backend`, given the render's depth on observed pixels), aligned to the scene's
+  depth on observed pixels when `depth.align` (a jitted robust fit). Numpy in and out."""
+  completed = inpainter(obs.guided, obs.hole, prompt=prompt, seed=seed)
+  # The dilated seam band keeps what I0 saw there.
+  completed = np.where(obs.reprojected[..., None], obs.guide, completed).astype(np.float32)
+  observed = obs.observed & ~obs.hole
+  depth = np.asarray(depth_backend(completed, rendered_depth=obs.depth, observed=observed),
+                     np.float32)
+  fit = None
+  if config.depth.align:
+    depth, (s, b) = _aligner(bool(config.depth.align_shift), int(config.depth.align_iters))(
+        jnp.asarray(depth), jnp.asarray(obs.depth), jnp.asarray(observed))
+    depth, fit = np.asarray(depth), (float(s), float(b))
+  return CompletedView(completed, depth, fit)
+
+
+# --- lift ------------------------------------------------------------------------------
+
+
+def _place(scene, new, hole, cam):
+  return gs.append_into_capacity(scene, merge.to_world(merge.keep_pixels(new, hole), cam))
+
+
+_place_jit = jax.jit(_place)
+
+
+def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
+         hole: np.ndarray) -> tuple[RunState, int]:
+  """Runs the predictor on the completed view, keeps the Gaussians of `hole` pixels, moves
+  them to world space and writes them into free slots of the scene; the completed view
+  joins the frames. Returns the new state and the number of Gaussians added.
+
+  The predictor runs its own jitted program (Flash3D passes its weights as arguments, so
+  they are not baked into a program as constants); placing is one jitted program per
+  scene capacity. The capacity grows on the host only when the new Gaussians do not fit
+  (never with `start`'s bound).
+  """
+  new = predict(view.image, view.depth, cam)
+  hole = jnp.asarray(hole)
+  added = int(np.asarray(hole).sum()) * (new.capacity // hole.size)
+  scene = state.scene
+  if gs.num_valid(scene) + added > scene.capacity:
+    scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene) + added))
+  scene = _place_jit(scene, new, hole, cam)
+  return dataclasses.replace(state, scene=scene,
+                             frames=state.frames + (Frame(cam, view.image, 1.0),)), added
+
+
+# --- fit -------------------------------------------------------------------------------
+
+
+def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Array,
+        n_slots: int, newest: int = -1, frames_per_iter: int | None = None,
+        log: Callable[[str], None] = lambda m: None) -> RunState:
+  """`iters` Adam steps (one jitted, buffer-donating step each) over the state's frames,
+  padded with zero-weight slots to `n_slots` so the program compiles once per run.
+  `newest`: the frame index every sampled batch includes (-1: none)."""
+  cams = [f.camera for f in state.frames]
+  cap = renderer.capacity(state.scene, cams)
+  c0 = cams[0]
+  o = config.optimise
+  settings = optimise.OptimiseSettings(
+      lrs=(("means", o.lr_means), ("quats", o.lr_quats), ("log_scales", o.lr_log_scales),
+           ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
+      width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
+      tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
+      frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
+      background=renderer.background)
+  pad = n_slots - len(state.frames)
+  first = state.frames[0]
+  targets = np.stack([f.image for f in state.frames] + [first.image] * pad)
+  views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
+  weights = np.array([f.weight for f in state.frames] + [0.0] * pad, np.float32)
+  frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights),
+                           jnp.int32(newest))
+  optimiser, step = renderer.optimise_step(settings, c0.K)
+  scene = state.scene
+  opt_state = optimiser.init(optimise.trainable(scene))
+  for it in range(iters):
+    scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))
+    if (it + 1) % int(o.log_every) == 0 or it + 1 == iters:
+      log(f"    optimise {it + 1}/{iters}: L1 {float(aux['loss']):.4f}"
+          + (f"  (overflow {int(aux['overflow'])})" if int(aux["overflow"]) else ""))
+  return dataclasses.replace(state, scene=scene)
