@@ -43,11 +43,13 @@ def step_tag(index: int, pose) -> str:
 
 
 def save_scene(path: str, scene: gs.GaussianScene) -> None:
-  """The scene's valid Gaussians as an npz of the pytree's leaves (+ sh_degree)."""
-  scene = gs.compact(scene)
+  """The scene's valid Gaussians as an npz of the pytree's leaves (+ sh_degree).
+
+  Compacted in numpy: no device arrays of a new size, so nothing compiles per step."""
+  keep = np.asarray(scene.valid)
   io_lib.save_npz(path, sh_degree=scene.sh_degree,
-                  **{k: getattr(scene, k) for k in ("means", "quats", "log_scales",
-                                                    "opacity_logits", "sh", "valid")})
+                  **{k: np.asarray(getattr(scene, k))[keep]
+                     for k in ("means", "quats", "log_scales", "opacity_logits", "sh", "valid")})
 
 
 def _camera_entry(cam: camera_lib.Camera) -> dict:

@@ -269,7 +269,8 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights),
                            jnp.int32(newest))
   optimiser, step = renderer.optimise_step(settings, c0.K)
-  scene = state.scene
+  # The step donates its scene buffers; a copy keeps `state` valid for the caller.
+  scene = jax.tree_util.tree_map(jnp.copy, state.scene)
   opt_state = optimiser.init(optimise.trainable(scene))
   for it in range(iters):
     scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))

@@ -21,7 +21,6 @@ import os
 import numpy as np
 
 from fd_jax.data import io as io_lib
-from fd_jax.data import synthetic
 from fd_jax.render import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
@@ -86,6 +85,8 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
   seed of `seeds`; `only` (a subset) limits which scenes are rendered, so parallel
   shards can each write their own scenes and the same mapping. Returns the scene ids.
   """
+  # Imported here so that reading the layout does not load the room generator.
+  from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
   # The reader scales the Replica intrinsics per axis; render with exactly those.
   intrinsics = dict(zip(("fx", "fy", "cx", "cy"), scaled_intrinsics(width, height)))
   captions_file = paths(root, "")["captions"]
