@@ -107,8 +107,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
 
   c.depth = ml_collections.ConfigDict()
   c.depth.backend = "rendered"  # New views: rendered, constant, file, transformers_depth.
-  # Depth of I0: auto (the given file or the synthetic / dataset truth; an error without),
-  # constant (that, else a plane at `constant`), model (always `depth.backend`'s estimate).
+  # Depth of I0: auto (the given file or the synthetic / dataset truth; without one, a
+  # plane at `constant` when every pose is a pure rotation, where depth cannot change the
+  # image, else an error), constant (the given depth, else a plane at `constant`), model
+  # (always `depth.backend`'s estimate).
   c.depth.input_backend = "auto"
   c.depth.constant = 3.0  # Metres, for the `constant` backend.
   c.depth.align = True  # Fit scale (and shift) of new depth to the scene on observed pixels.

@@ -42,13 +42,15 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # Methods to run: comma-separated names of `variants`.
   c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d"
   # name -> method(kind, **overrides of `pipeline` below). Kinds: pipeline (the full loop),
-  # flash3d_only (R0 rendered, holes left), warp_inpaint_2d (I0 forward-warped by its
-  # depth, holes inpainted).
+  # flash3d_only (R0 rendered, holes left), warp_inpaint_2d (R0 rendered at each angle,
+  # holes inpainted), warp_homography (I0 at its own resolution warped exactly by the
+  # rotation's homography K R K^-1, holes inpainted by the same inpainter and prompt).
   c.variants = ml_collections.ConfigDict()
   v = c.variants
   v.flashdreamer = method("pipeline")
   v.flash3d_only = method("flash3d_only")
   v.warp_inpaint_2d = method("warp_inpaint_2d")
+  v.warp_homography = method("warp_homography")
   v.step5 = method("pipeline", schedule=dict(preset="outward5"))  # 5 degree increments
   v.no_optimise = method("pipeline", optimise=dict(enabled=False))  # merge without Adam
   v.no_align = method("pipeline", depth=dict(align=False))

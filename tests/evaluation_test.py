@@ -22,8 +22,8 @@ def test_method_kinds_and_overrides():
       "pipeline", depth=dict(align=False), schedule=dict(preset="outward5", angles=(10, -10)),
       caption=dict(prompt="a big room")))
   assert m.kind == "pipeline"
-  assert m.overrides == (("depth.align", False), ("schedule.preset", "outward5"),
-                         ("schedule.angles", (10, -10)), ("caption.prompt", "a big room"))
+  assert sorted(m.overrides) == [("caption.prompt", "a big room"), ("depth.align", False),
+                                 ("schedule.angles", (10, -10)), ("schedule.preset", "outward5")]
   assert evaluation.method_from_config(
       "b", eval_replica20.method("flash3d_only")) == evaluation.Method("b", "flash3d_only")
   with pytest.raises(UserError, match="unknown kind 'nerf'"):
@@ -182,7 +182,7 @@ def test_baselines_on_a_tiny_scene(tmp_path):
   ev = evaluation.SceneEvaluator(str(data), str(tmp_path / "w"), [-30.0, 20.0],
                                  log=lambda m: None)
   recs = {}
-  for name in ("flash3d_only", "warp_inpaint_2d"):
+  for name in ("flash3d_only", "warp_inpaint_2d", "warp_homography"):
     m = evaluation.method_from_config(name, eval_replica20.method(name))
     recs[name] = ev.run(c.pipeline, m, "5", seed=0)
     for a in (-30.0, 20.0):
@@ -201,6 +201,10 @@ def test_baselines_on_a_tiny_scene(tmp_path):
     assert np.isfinite(r["psnr"]) and -1 <= r["ssim"] <= 1 and r["clip"] is None
   assert (recs["warp_inpaint_2d"]["angles"]["-30"]["psnr_hole"]
           > recs["flash3d_only"]["angles"]["-30"]["psnr_hole"] + 3)
+  # The exact warp of I0 at the ground truth's resolution beats splatting a 64x36 copy.
+  for a in ("-30", "+20"):
+    assert recs["warp_homography"]["angles"][a]["psnr"] > recs["warp_inpaint_2d"]["angles"][a][
+        "psnr"] + 0.5
   assert recs["flash3d_only"]["caption"] == json.loads(
       (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
   # A record makes a re-run skip the work.

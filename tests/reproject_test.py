@@ -117,3 +117,39 @@ def test_jit_matches_eager():
   jitted = jax.jit(reproject.backward_warp)(img, depth, _cam(), depth, dst)
   np.testing.assert_allclose(np.asarray(jitted[0]), np.asarray(eager[0]), atol=1e-6)
   np.testing.assert_array_equal(np.asarray(jitted[1]), np.asarray(eager[1]))
+
+
+def test_rotation_homography_maps_projections_of_3d_points():
+  src = _cam()
+  dst = camera.make_camera(fx=55.0, fy=50.0, cx=30.0, cy=20.0, width=60, height=40)
+  dst = camera.rotate_yaw(dst, 12.0)
+  h = reproject.rotation_homography(src, dst)
+  rng = np.random.default_rng(0)
+  pts = rng.uniform([-1, -1, 2], [1, 1, 6], (20, 3))  # world = src camera frame
+
+  def pixels(cam):  # our convention: pixel (u, v) has its centre at (u + 0.5, v + 0.5)
+    v = np.asarray(cam.viewmat, np.float64)
+    x = (np.asarray(cam.K, np.float64) @ (v[:3, :3] @ pts.T + v[:3, 3:])).T
+    return x[:, :2] / x[:, 2:] - 0.5  # OpenCV: centre of pixel i at i
+
+  p0 = np.concatenate([pixels(src), np.ones((20, 1))], 1)
+  p1 = (h @ p0.T).T
+  np.testing.assert_allclose(p1[:, :2] / p1[:, 2:], pixels(dst), atol=1e-9)
+  with np.testing.assert_raises(ValueError):
+    reproject.rotation_homography(src, camera.translate(src, [0.1, 0.0, 0.0]))
+
+
+def test_warp_rotation_of_a_real_photograph():
+  skimage_data = __import__("pytest").importorskip("skimage.data")
+  image = skimage_data.chelsea().astype(np.float32) / 255.0  # 300 x 451, a real photograph
+  h, w = image.shape[:2]
+  cam = camera.make_camera(fx=0.7 * w, fy=0.7 * w, cx=w / 2, cy=h / 2, width=w, height=h)
+  same, seen = reproject.warp_rotation(image, cam, cam)
+  assert seen[2:-2, 2:-2].all() and not seen[:2].any() and not seen[:, -2:].any()
+  np.testing.assert_allclose(same[seen], image[seen], atol=1e-5)  # the identity
+  there, seen1 = reproject.warp_rotation(image, cam, camera.rotate_yaw(cam, 10.0))
+  back, seen2 = reproject.warp_rotation(there, camera.rotate_yaw(cam, 10.0), cam)
+  ok = seen2 & cv2.erode(seen2.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+  assert seen1[5:-5, 5:w // 2].all() and not seen1[:, -1].any()  # new content on the right
+  err = np.sqrt(np.mean((back[ok] - image[ok]) ** 2))
+  assert -20 * np.log10(err) > 33  # there and back: two bicubic resamplings

@@ -117,8 +117,10 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Compl
                                              backward_m=float(config.output.eval_backward))
   t = time.perf_counter()
   view = inputs.load_input(config.input, eval_poses)
-  if view.depth is None and config.depth.input_backend == "auto":
-    raise UserError("no depth for the input image: pass --config.input.depth=FILE, "
+  if view.depth is None and config.depth.input_backend == "auto" and any(
+      p.backward_m for p in eval_poses):
+    raise UserError("no depth for the input image, and a pose translates the camera (where "
+                    "depth matters): pass --config.input.depth=FILE, "
                     "--config.depth.input_backend=constant, or =model with a learned "
                     "depth.backend")
   make = lambda registry, kind: backends.make_backend(registry, kind,
@@ -159,6 +161,10 @@ def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, 
   log(f"input {view.name} {view.camera.width}x{view.camera.height}; caption: {prompt!r}")
   with timed("predict"):
     scene0, depth0 = initial_scene(config, view, predict, depth_backend)
+  if view.depth is None and config.depth.input_backend == "auto":
+    log(f"note: no depth for I0; every pose is a rotation about I0's camera centre, whose "
+        f"image does not depend on depth (a homography), so a plane at "
+        f"depth.constant={config.depth.constant:g} m is exact here")
   cameras = outputs.write_start(stage, config, view, scene0, prompt)
   # Coverage of R0 at every pose (metrics' "before"); R0's holes bound what the schedule
   # can add, so the scene's capacity is fixed for the run and every stage compiles once.

@@ -10,6 +10,10 @@
   With `cubic`, pixels whose whole 4x4 neighbourhood is consistent use Catmull-Rom
   interpolation instead (sharper: 36 vs 34.5 dB for a 20 degree warp of the demo).
 
+  A pure rotation between the two cameras (same centre) needs no depth at all: the map
+  is the homography K_dst R K_src^-1 (`rotation_homography`, `warp_rotation` with
+  OpenCV's bicubic warp), the exact reference wherever I0 saw the scene.
+
   Shapes: images [H, W, 3] float32; depths [H, W] camera z in metres; cameras are
   `fd_jax.render.camera.Camera` (world-to-camera viewmats, pixel centres at +0.5). Source
   and target may have different sizes and intrinsics.
@@ -17,12 +21,14 @@
 
 from __future__ import annotations
 
+import cv2
 import jax.numpy as jnp
+import numpy as np
 
 from fd_jax.completion import predictor
 from fd_jax.render import camera as camera_lib
 
-__all__ = ["backward_warp"]
+__all__ = ["backward_warp", "rotation_homography", "warp_rotation"]
 
 
 def backward_warp(src_image, src_depth, src_cam: camera_lib.Camera, dst_depth,
@@ -84,3 +90,35 @@ def _keys_weights(f):
   f2, f3 = f * f, f * f * f
   return (-0.5 * f3 + f2 - 0.5 * f, 1.5 * f3 - 2.5 * f2 + 1.0,
           -1.5 * f3 + 2.0 * f2 + 0.5 * f, 0.5 * f3 - 0.5 * f2)
+
+
+def rotation_homography(src_cam: camera_lib.Camera, dst_cam: camera_lib.Camera) -> np.ndarray:
+  """[3, 3] float64 map of src pixels to dst pixels for cameras with one centre, in
+  OpenCV's pixel convention (pixel i's centre at i): T(-0.5) K_dst R K_src^-1 T(+0.5),
+  R = R_dst R_src^T. Raises ValueError when the camera centres differ."""
+  v_src, v_dst = (np.asarray(c.viewmat, np.float64) for c in (src_cam, dst_cam))
+  centre = lambda v: -v[:3, :3].T @ v[:3, 3]
+  if not np.allclose(centre(v_src), centre(v_dst), atol=1e-6):
+    raise ValueError("rotation_homography needs cameras with one centre (a pure rotation)")
+  rot = v_dst[:3, :3] @ v_src[:3, :3].T
+  shift = lambda d: np.array([[1.0, 0, d], [0, 1.0, d], [0, 0, 1.0]])
+  k_src, k_dst = (np.asarray(c.K, np.float64) for c in (src_cam, dst_cam))
+  return shift(-0.5) @ k_dst @ rot @ np.linalg.inv(k_src) @ shift(0.5)
+
+
+def warp_rotation(image: np.ndarray, src_cam: camera_lib.Camera,
+                  dst_cam: camera_lib.Camera) -> tuple[np.ndarray, np.ndarray]:
+  """I0 seen from `dst_cam` (same centre): the bicubic homography warp [H', W', 3]
+  (clipped to [0, 1], 0 outside I0) and `seen` [H', W'] bool, the pixels whose whole
+  bicubic footprint lies inside I0."""
+  h = rotation_homography(src_cam, dst_cam)
+  size = (dst_cam.width, dst_cam.height)
+  warped = cv2.warpPerspective(np.asarray(image, np.float32), h, size, flags=cv2.INTER_CUBIC,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+  # The 4x4 bicubic support reaches 2 px: a source pixel counts as inside when it is at
+  # least 2 px from I0's edge, so no border value leaks into a `seen` pixel.
+  inside = np.zeros(np.asarray(image).shape[:2], np.uint8)
+  inside[2:-2, 2:-2] = 1
+  seen = cv2.warpPerspective(inside, h, size, flags=cv2.INTER_NEAREST,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+  return np.clip(warped, 0.0, 1.0), seen

@@ -36,7 +36,7 @@ import ml_collections
 import numpy as np
 
 from fd_jax import backends
-from fd_jax.completion import masking, pipeline, stages
+from fd_jax.completion import masking, pipeline, reproject, stages
 from fd_jax.completion.renderer import Renderer
 from fd_jax.data import inputs, replica
 from fd_jax.data import io as io_lib
@@ -50,7 +50,7 @@ __all__ = ["KINDS", "Method", "method_from_config", "methods_from_config", "appl
            "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
            "record_path", "result_path", "feature_path"]
 
-KINDS = ("pipeline", "flash3d_only", "warp_inpaint_2d")
+KINDS = ("pipeline", "flash3d_only", "warp_inpaint_2d", "warp_homography")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,7 +265,10 @@ class SceneEvaluator:
       r0 = self._initial(cfg, view)
       final = None
     inpainter = None
-    if method.kind == "warp_inpaint_2d":
+    if method.kind == "warp_homography":  # I0 at its own resolution, warped exactly
+      native = io_lib.load_image(replica.paths(self.root, scene)["input"])
+      cam_native = inputs.dataset_camera(cfg.input, native.shape[1], native.shape[0])
+    if method.kind in ("warp_inpaint_2d", "warp_homography"):
       inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend,
                                         cfg)
     images, holes = [], []
@@ -278,6 +281,12 @@ class SceneEvaluator:
         image = renderer(final, cam).rgb
       elif method.kind == "flash3d_only":
         image = out0.rgb
+      elif method.kind == "warp_homography":
+        warped, seen = reproject.warp_rotation(native, cam_native, cam)
+        hole = np.asarray(masking.dilate(~seen, pixels=int(cfg.mask.dilate_px)))
+        s = int(jax.random.randint(jax.random.fold_in(key, i), (), 0, 2**31 - 1))
+        image = np.where(hole[..., None], inpainter(warped, hole, prompt=caption, seed=s),
+                         warped)
       else:
         hole = np.asarray(masking.hole_mask(out0.alpha, threshold=cfg.mask.alpha_threshold,
                                             dilate_px=cfg.mask.dilate_px))
