@@ -38,6 +38,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.input.width = 256  # Working resolution.
   c.input.height = 144
   c.input.pad = 0  # Padding for learned predictors; renders and losses use the unpadded part.
+  # Resizing the cropped image to the working size may stretch its aspect ratio by at
+  # most 1.5x; larger changes are refused unless this is set.
+  c.input.allow_aspect_change = False
 
   c.predictor = ml_collections.ConfigDict()
   c.predictor.backend = "geometric"
@@ -52,6 +55,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # Its SH degree (1) and layers come from the checkpoint; input.pad is its border padding.
   c.predictor.params = ""
   c.predictor.flash3d_layers = 0  # Gaussians per pixel to keep: 0 = all (2), 1 = surface only.
+  # Keep R0's Gaussians of the input.pad band around I0, as the official Flash3D renders
+  # them (they cover content just outside I0's view); new views always drop theirs.
+  c.predictor.flash3d_keep_border = True
 
   c.schedule = ml_collections.ConfigDict()
   # Yaw angles in degrees, visited in this order (positive turns toward +x). The paper's

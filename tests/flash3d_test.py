@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from configs import default
-from fd_jax.completion import flash3d, flash3d_checkpoint
+from fd_jax.completion import flash3d, flash3d_checkpoint, merge
 from fd_jax.completion import predictor as predictor_lib
 from fd_jax.errors import UserError
 from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
 from fd_jax.render import sh as sh_lib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -230,6 +231,139 @@ def test_one_layer_is_the_first_layer_of_two(params, predictor):
   np.testing.assert_allclose(one.sh, two.sh[:H * W], rtol=1e-6, atol=1e-6)
 
 
+# --- the padding band (keep_border) ----------------------------------------------------
+
+KH, KW = H + 2 * PAD, W + 2 * PAD  # the kept grid: 48x80 of the 64x96 network grid
+
+
+@pytest.fixture(scope="module")
+def bordered(params):
+  return flash3d.Flash3DPredictor(params, pad=PAD, keep_border=True)
+
+
+def test_kept_border_layout_is_the_padded_grid_layer_major(params, bordered, forward):
+  """Every Gaussian of the pad band, at its padded-grid output, on the ray of cx + pad."""
+  assert bordered.border == PAD and flash3d.Flash3DPredictor(params, pad=PAD).border == 0
+  image, depth, cam = _inputs(seed=9)
+  scene = bordered(image, depth, cam)
+  assert scene.capacity == 2 * KH * KW and bool(scene.valid.all())
+  bottom, right = 64 - H - TOP, 96 - W - LEFT
+  image_p = np.pad(image, ((TOP, bottom), (LEFT, right), (0, 0)))
+  depth_p = np.pad(depth, ((TOP, bottom), (LEFT, right)), mode="edge")
+  out = jax.tree_util.tree_map(np.asarray, forward(params, image_p[None], depth_p[None]))
+  fx, fy, cx, cy = 60.0, 62.0, W / 2 + 1.3, H / 2 - 0.7
+  # (layer, v, u) in unpadded pixel coordinates: corners of the band, its inner edge, inside.
+  for layer, v, u in [(0, -PAD, -PAD), (0, -1, 30), (1, KH - PAD - 1, KW - PAD - 1),
+                      (1, 17, -PAD), (0, 20, 41), (1, H, W + PAD - 1)]:
+    i = layer * KH * KW + (v + PAD) * KW + (u + PAD)  # layer-major, row-major kept grid
+    pv, pu = v + TOP, u + LEFT
+    ray = np.array([(u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1.0])
+    want = out["depth"][0, layer, pv, pu] * ray + out["offset"][0, layer, pv, pu]
+    np.testing.assert_allclose(scene.means[i], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(scene.opacity_logits[i], out["opacity_logit"][0, layer, pv, pu],
+                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(scene.sh[i, 1:], out["features_rest"][0, layer, pv, pu],
+                               rtol=1e-5, atol=1e-6)
+  # The inner H x W block of each layer is exactly the cropped predictor's output.
+  cropped = flash3d.Flash3DPredictor(params, pad=PAD)(image, depth, cam)
+  inner = lambda a: np.asarray(a).reshape(2, KH, KW, -1)[:, PAD:PAD + H, PAD:PAD + W]
+  for leaf in ("means", "quats", "log_scales", "opacity_logits", "sh"):
+    got = inner(getattr(scene, leaf))
+    np.testing.assert_allclose(got, np.asarray(getattr(cropped, leaf)).reshape(got.shape),
+                               rtol=1e-6, atol=1e-6, err_msg=leaf)
+
+
+def test_zero_offsets_put_the_band_on_the_replicated_depth_with_shifted_cx(params):
+  w, b = np.array(params["gauss_0"]["out"]["w"]), np.array(params["gauss_0"]["out"]["b"])
+  w[..., :3] = 0.0
+  b[:3] = 0.0
+  zeroed = dict(params, gauss_0=dict(params["gauss_0"], out={"w": w, "b": b}))
+  image, depth, cam = _inputs(seed=10)
+  scene = flash3d.Flash3DPredictor(zeroed, pad=PAD, layers=1, keep_border=True)(image, depth,
+                                                                                 cam)
+  depth_p = np.pad(depth, PAD, mode="edge")
+  cam_p = camera_lib.make_camera(fx=60.0, fy=62.0, cx=W / 2 + 1.3 + PAD, cy=H / 2 - 0.7 + PAD,
+                                 width=KW, height=KH)
+  expected = predictor_lib.unproject(jnp.asarray(depth_p), cam_p).reshape(-1, 3)
+  np.testing.assert_allclose(scene.means, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_invalid_edge_depth_invalidates_its_band_pixels(bordered):
+  image, depth, cam = _inputs(seed=11)
+  depth[0, 7] = np.nan  # top edge: its column of the top band replicates it
+  depth[20, 20] = 0.0  # interior: no band pixel depends on it
+  valid = np.asarray(bordered(image, depth, cam).valid).reshape(2, KH, KW)
+  want = np.ones((KH, KW), bool)
+  want[:PAD + 1, PAD + 7] = False
+  want[PAD + 20, PAD + 20] = False
+  np.testing.assert_array_equal(valid, np.stack([want, want]))
+
+
+def test_keep_pixels_drops_the_band_and_keeps_the_same_hole_gaussians(params, bordered):
+  image, depth, cam = _inputs(seed=12)
+  with_band = bordered(image, depth, cam)
+  cropped = flash3d.Flash3DPredictor(params, pad=PAD)(image, depth, cam)
+  hole = np.zeros((H, W), bool)
+  hole[:, -9:] = True
+  hole[0, 0] = hole[-1, 3] = True  # pixels next to the band
+  kept = merge.keep_pixels(with_band, jnp.asarray(hole), border=bordered.border)
+  assert gs.num_valid(kept) == 2 * hole.sum()
+  valid = np.asarray(kept.valid).reshape(2, KH, KW)
+  assert not valid[:, :PAD].any() and not valid[:, -PAD:].any()
+  assert not valid[:, :, :PAD].any() and not valid[:, :, -PAD:].any()
+  want = gs.compact(merge.keep_pixels(cropped, jnp.asarray(hole)))
+  got = gs.compact(kept)
+  for leaf in ("means", "quats", "log_scales", "opacity_logits", "sh"):
+    np.testing.assert_allclose(getattr(got, leaf), getattr(want, leaf), rtol=1e-6, atol=1e-6,
+                               err_msg=leaf)
+  with pytest.raises(ValueError, match="border 0"):  # the band's layout without its border
+    merge.keep_pixels(with_band, jnp.asarray(hole))
+  with pytest.raises(ValueError, match="border must be >= 0"):
+    merge.keep_pixels(cropped, jnp.asarray(hole), border=-1)
+
+
+def test_kept_layout_matches_official_flash3d():
+  """The whole rendered point cloud of the torch rendering of the official code (loader
+  padding, K_src, compute_gauss_means, render_images' rearrangement) at an official size:
+  40x72 + 12 px per side = a 64x96 network input, no alignment padding, nothing cropped."""
+  pytest.importorskip("torch", reason="needs the [convert] extra: pip install -e '.[convert]'")
+  import flash3d_torch_reference as ref  # pylint: disable=g-import-not-at-top
+  model = ref.randomise_(ref.GaussianPredictor(), seed=3).eval()
+  flat, _ = flash3d_checkpoint.convert_state_dict(
+      {k: v.numpy() for k, v in model.state_dict().items()})
+  pad, fx, fy, cx, cy = 12, 55.0, 57.0, 37.1, 19.4
+  assert flash3d.network_padding(W, H, pad) == (pad,) * 4
+  image, depth, _ = _inputs(seed=13)
+  cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=W, height=H)
+  scene = flash3d.Flash3DPredictor(flash3d.unflatten(flat), pad=pad, keep_border=True)(
+      image, depth, cam)
+  want = ref.official_gaussians(model, image, depth, fx=fx, fy=fy, cx=cx, cy=cy, pad=pad)
+  assert scene.capacity == want["xyz"].shape[0] == 2 * 64 * 96
+  tol = lambda w: dict(rtol=1e-4, atol=1e-4 * np.abs(w).max())
+  checks = {"xyz": scene.means, "opacity": scene.opacities, "scaling": scene.scales,
+            "rotation": scene.quats, "features_dc": scene.sh[:, 0],
+            "features_rest": scene.sh[:, 1:]}
+  for name, got in checks.items():
+    np.testing.assert_allclose(np.asarray(got), want[name], err_msg=name, **tol(want[name]))
+  # The band is real content: its layer-0 depth is the replicated depth, its layer 1 behind.
+  band = np.ones((64, 96), bool)
+  band[pad:-pad, pad:-pad] = False
+  z = want["depth"].reshape(2, 64, 96)
+  np.testing.assert_allclose(z[0][band], np.pad(depth, pad, mode="edge")[band], rtol=1e-6)
+  assert (z[1][band] > z[0][band]).all()
+
+
+def test_from_config_keeps_the_border_by_default(tmp_path):
+  path = str(tmp_path / "p.npz")
+  flash3d_checkpoint.save_params(path, _small_flat())
+  config = default.get_config()
+  config.predictor.backend, config.predictor.params, config.input.pad = "flash3d", path, 8
+  assert flash3d_checkpoint.predictor_from_config(config).border == 8
+  with config.unlocked():
+    config.predictor.flash3d_keep_border = False
+  assert flash3d_checkpoint.predictor_from_config(config).border == 0
+
+
 def test_predictor_rejects_mismatched_inputs_and_options(params, predictor):
   image, depth, cam = _inputs()
   with pytest.raises(ValueError, match="do not match"):
@@ -323,7 +457,8 @@ def test_pipeline_smoke_run_with_flash3d(tmp_path):
   proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
   assert proc.returncode == 0, proc.stderr[-3000:]
   metrics = json.loads((workdir / "metrics.json").read_text())
-  assert metrics["num_gaussians"] > 2 * 128 * 72  # both layers of I0, plus new ones
+  # Both layers of I0 with the 8 px band (kept by default), plus new ones.
+  assert metrics["num_gaussians"] > 2 * (128 + 16) * (72 + 16)
   with np.load(workdir / "scene.npz") as scene:
     assert scene["sh"].shape[1:] == (4, 3) and int(scene["sh_degree"]) == 1
     assert np.isfinite(scene["means"]).all()

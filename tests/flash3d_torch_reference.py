@@ -4,7 +4,10 @@ Written from the architecture of github.com/eldar/flash3d (torchvision ResNet-50
 4-channel first conv, monodepth2 decoders, `UniDepthExtended.forward`, `BackprojectDepth`
 with the "forward" half-pixel shift), with the SAME module names, so `state_dict()` has
 the official checkpoint's keys and shapes (the depth network is left out, as in the
-published checkpoint). Needs torch; import it after `pytest.importorskip("torch")`.
+published checkpoint). `official_gaussians` adds what surrounds the network in the
+official code (the re10k loader's padding and intrinsics, `compute_gauss_means`, the
+rearrangement `render_images` hands the rasterizer). Needs torch; import it after
+`pytest.importorskip("torch")`.
 """
 
 from collections import OrderedDict
@@ -221,6 +224,40 @@ class GaussianPredictor(nn.Module):
     xyz = out["depth"].view(layers, 1, -1) * rays[None]
     out["means"] = xyz + out["gauss_offset"].view(layers, 3, -1)  # scaled_offset: false
     return out
+
+
+def official_gaussians(model, image, depth, *, fx, fy, cx, cy, pad):
+  """The Gaussians official Flash3D renders for one view, ALL of the padded grid.
+
+  image [H, W, 3] in [0, 1] and depth [H, W] (metres) of the UNPADDED view (numpy), with
+  H + 2 pad and W + 2 pad multiples of 32 (the official model asserts it); K of the
+  unpadded view in pixels. As `datasets/re10k.py`: T.Pad(pad) fills the image with zeros,
+  F.pad(mode="replicate") extends the precomputed depth, and the unprojection uses K_src
+  with the principal point of the padded image, here cx + pad (the loader writes
+  cx_n * (W + 2 pad), equal to it for a centred principal point; cx + pad is the exact
+  shift). Then `compute_gauss_means` (rays at +0.5, offsets not scaled) and
+  `render_images`' "(b n) c h w -> b (n h w) c" with n = layers: layer-major, row-major over
+  the (H + 2 pad) x (W + 2 pad) grid. Returns numpy: xyz [N, 3], opacity [N], scaling [N, 3],
+  rotation [N, 4] (w first), features_dc [N, 3], features_rest [N, 3, 3] ("(sh c)": SH
+  coefficient 1..3, RGB), depth [N].
+  """
+  t_image = torch.from_numpy(np.asarray(image, np.float32)).permute(2, 0, 1)[None]
+  t_depth = torch.from_numpy(np.asarray(depth, np.float32))[None, None]
+  t_image = F.pad(t_image, (pad,) * 4)  # T.Pad: constant 0
+  t_depth = F.pad(t_depth, (pad,) * 4, mode="replicate")
+  K = torch.tensor([[fx, 0.0, cx + pad], [0.0, fy, cy + pad], [0.0, 0.0, 1.0]])
+  with torch.no_grad():
+    out = model(t_image, t_depth, K)
+  rows = lambda t: t.permute(0, 2, 3, 1).reshape(-1, t.shape[1])  # [L, C, h, w] -> [L h w, C]
+  return {
+      "xyz": out["means"].permute(0, 2, 1).reshape(-1, 3).numpy(),
+      "opacity": rows(out["gauss_opacity"])[:, 0].numpy(),
+      "scaling": rows(out["gauss_scaling"]).numpy(),
+      "rotation": rows(out["gauss_rotation"]).numpy(),
+      "features_dc": rows(out["gauss_features_dc"]).numpy(),
+      "features_rest": rows(out["gauss_features_rest"]).reshape(-1, 3, 3).numpy(),
+      "depth": rows(out["depth"])[:, 0].numpy(),
+  }
 
 
 def randomise_(model, seed=0):

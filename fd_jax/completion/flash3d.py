@@ -23,8 +23,16 @@ Network (the published RealEstate10k model, `model_re10k_v2.pth`):
 
 `Flash3DPredictor` implements `fd_jax.completion.predictor.GaussianPredictor`: it zero-pads the image
 (the depth replicates its border, as Flash3D's data loader does) by `pad` pixels per side
-plus what makes the size a multiple of 32, shifts the intrinsics to match, runs the network
-and crops back, returning N = L * H * W Gaussians of the UNPADDED pixels, layer-major.
+plus what makes the size a multiple of 32, shifts the intrinsics to match (cx + left, the
+exact shift) and runs the network. Its output layout, layer-major and row-major per layer:
+  keep_border=False  N = L * H * W: the UNPADDED pixels only (the band is cropped);
+  keep_border=True   N = L * (H + 2 pad) * (W + 2 pad): the pixels of the `pad`-px band as
+                     well, as official Flash3D renders them (it unprojects and renders all
+                     L x (H + 64) x (W + 64) Gaussians). Band pixel (u, v), u in [-pad, W + pad),
+                     sits on the ray K^-1 [u + 0.5, v + 0.5, 1] of the unpadded camera, i.e.
+                     the padded camera's ray (cx + pad) at u + pad. Only the rows/columns added
+                     to reach a multiple of 32 are cropped (none at official sizes).
+`border` (px per side: `pad` or 0) tells `fd_jax.completion.merge.keep_pixels` the layout.
 
 Parameters are a nested dict of arrays (see `param_shapes` for every leaf); convolution
 weights are HWIO, batch norm has `scale`, `bias`, `mean`, `var` (eps 1e-5). Checkpoint
@@ -378,11 +386,13 @@ def network_padding(width: int, height: int, pad: int) -> tuple[int, int, int, i
 
 
 def predict_gaussians(params, image, depth, camera: camera_lib.Camera, *, pad: int = 0,
-                      layers: int | None = None) -> gs.GaussianScene:
-  """The `GaussianPredictor` computation (see module docstring); jit it with `pad`, `layers`.
+                      layers: int | None = None, keep_border: bool = False) -> gs.GaussianScene:
+  """The `GaussianPredictor` computation (see module docstring); jit it with the options.
 
   Pixels whose depth is not finite and positive enter the network as depth 0 and give
-  invalid Gaussians. `layers` keeps the first layers only (None: all of the model's).
+  invalid Gaussians (in the band: those next to such edge pixels, as the depth is
+  replicated). `layers` keeps the first layers only (None: all of the model's);
+  `keep_border` keeps the `pad`-px band around the image.
   """
   height, width = camera.height, camera.width
   n_layers = gaussians_per_pixel(params) if layers is None else layers
@@ -392,32 +402,43 @@ def predict_gaussians(params, image, depth, camera: camera_lib.Camera, *, pad: i
   # Flash3D's loader: T.Pad (zeros) for the image, replicate for a given depth map.
   image_p = jnp.pad(image, ((top, bottom), (left, right), (0, 0)))
   depth_p = jnp.pad(depth_in, ((top, bottom), (left, right)), mode="edge")
+  valid_p = jnp.pad(valid, ((top, bottom), (left, right)), mode="edge")
   out = forward(params, image_p[None], depth_p[None])
-  crop = lambda a: a[0, :n_layers, top:top + height, left:left + width]
-  out = {k: crop(v) for k, v in out.items()}
-  # Rays of the unpadded camera = rays of the padded one (cx + left) at the same pixels.
-  rays = predictor_lib.pixel_rays(camera)
+  border = pad if keep_border else 0
+  # The kept grid: the image plus `border` px per side, at (top - border, left - border).
+  y0, x0 = top - border, left - border
+  kept_h, kept_w = height + 2 * border, width + 2 * border
+  out = {k: v[0, :n_layers, y0:y0 + kept_h, x0:x0 + kept_w] for k, v in out.items()}
+  valid_k = valid_p[y0:y0 + kept_h, x0:x0 + kept_w]
+  # Rays of the kept grid = rays of the unpadded camera extended by `border` px per side.
+  rays = predictor_lib.pixel_rays(camera_lib.pad(camera, border, border, border, border))
   means = out["depth"][..., None] * rays + out["offset"]
-  n = n_layers * height * width
+  n = n_layers * kept_h * kept_w
   sh = jnp.concatenate([out["features_dc"][..., None, :], out["features_rest"]], -2)
   return gs.make_scene(
       means=means.reshape(n, 3), quats=out["rotation"].reshape(n, 4),
       log_scales=out["log_scale"].reshape(n, 3),
       opacity_logits=out["opacity_logit"].reshape(n), sh=sh.reshape(n, 4, 3),
-      valid=jnp.tile(valid.reshape(-1), n_layers), sh_degree=SH_DEGREE)
+      valid=jnp.tile(valid_k.reshape(-1), n_layers), sh_degree=SH_DEGREE)
 
 
 @functools.lru_cache(maxsize=None)
-def _jitted_predict(pad: int, layers: int):
-  """One jitted `predict_gaussians` per (pad, layers), shared by every predictor instance
+def _jitted_predict(pad: int, layers: int, keep_border: bool):
+  """One jitted `predict_gaussians` per option set, shared by every predictor instance
   (parameters are arguments, so new weights reuse the compiled code)."""
-  return jax.jit(functools.partial(predict_gaussians, pad=pad, layers=layers))
+  return jax.jit(functools.partial(predict_gaussians, pad=pad, layers=layers,
+                                   keep_border=keep_border))
 
 
 class Flash3DPredictor:
-  """`GaussianPredictor` running Flash3D; compiles once per image size."""
+  """`GaussianPredictor` running Flash3D; compiles once per image size.
 
-  def __init__(self, params, *, pad: int = 0, layers: int = 0):
+  `keep_border=True` returns the Gaussians of the `pad`-px band too (official Flash3D;
+  the config default, `predictor.flash3d_keep_border`); `border` is then `pad`, else 0.
+  The library default (False) returns the H x W pixels only.
+  """
+
+  def __init__(self, params, *, pad: int = 0, layers: int = 0, keep_border: bool = False):
     self.params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
     available = gaussians_per_pixel(self.params)
     if not 0 <= layers <= available:
@@ -427,7 +448,13 @@ class Flash3DPredictor:
       raise UserError(f"input.pad must be >= 0, got {pad}")
     self.pad = int(pad)
     self.layers = int(layers) or available
-    self._predict = _jitted_predict(self.pad, self.layers)
+    self.keep_border = bool(keep_border)
+    self._predict = _jitted_predict(self.pad, self.layers, self.keep_border)
+
+  @property
+  def border(self) -> int:
+    """Pixels per side of Gaussians around the image: the layout is L x (H+2b) x (W+2b)."""
+    return self.pad if self.keep_border else 0
 
   def __call__(self, image, depth, camera) -> gs.GaussianScene:
     image = jnp.asarray(image, jnp.float32)

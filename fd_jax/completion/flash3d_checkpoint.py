@@ -200,11 +200,15 @@ def load_params(path: str):
 
 
 def predictor_from_config(config) -> flash3d.Flash3DPredictor:
-  """The registry entry: `predictor.params` (.npz), `predictor.flash3d_layers`, `input.pad`."""
+  """The registry entry: `predictor.params` (.npz), `predictor.flash3d_layers`,
+  `predictor.flash3d_keep_border` (the `input.pad` band's Gaussians, as official Flash3D),
+  `input.pad`."""
   path = config.predictor.params
   if not path:
     raise UserError("predictor.backend=flash3d needs --config.predictor.params=FILE.npz "
                     "(convert the official checkpoint with experiments/convert_flash3d.py)")
   params, _ = load_params(path)
+  keep_border = bool(config.predictor.flash3d_keep_border)
   return flash3d.Flash3DPredictor(params, pad=int(config.input.pad),
-                          layers=int(config.predictor.flash3d_layers))
+                                  layers=int(config.predictor.flash3d_layers),
+                                  keep_border=keep_border)

@@ -1,10 +1,13 @@
 """Filtering and merging newly predicted Gaussians into the scene.
 
-  `new` is a camera-space GaussianScene from a predictor for a camera at pose g
-  (N_new = H * W * layers, pixel-major as in `fd_jax.completion.predictor`); `hole` [H, W] bool
-  marks the pixels the scene did not observe. Only Gaussians of hole pixels are kept,
-  moved to world space (means AND rotations: the published code rotates only the
-  means), and written into free slots of the fixed-capacity scene.
+  `new` is a camera-space GaussianScene from a predictor for a camera at pose g,
+  layer-major and row-major per layer as in `fd_jax.completion.predictor`: N_new =
+  layers * (H + 2 b) * (W + 2 b), where b >= 0 is the predictor's `border` (Flash3D's kept
+  padding band, px per side; 0 for H x W layouts). `hole` [H, W] bool marks the pixels the
+  scene did not observe. Only Gaussians of hole pixels are kept (never those of the band:
+  they lie outside the new view, where nothing constrains them), moved to world space
+  (means AND rotations: the published code rotates only the means), and written into free
+  slots of the fixed-capacity scene.
 """
 
 from __future__ import annotations
@@ -21,13 +24,22 @@ __all__ = ["keep_pixels", "to_world", "merge", "capacity_for"]
 CAPACITY_BUCKET = 16384  # Scene capacities are multiples of this.
 
 
-def keep_pixels(new: gs.GaussianScene, keep: jnp.ndarray) -> gs.GaussianScene:
-  """Invalidates Gaussians whose pixel is not in `keep [H, W]` (all layers)."""
-  per_pixel = keep.reshape(-1)
+def keep_pixels(new: gs.GaussianScene, keep: jnp.ndarray, *,
+                border: int = 0) -> gs.GaussianScene:
+  """Invalidates Gaussians whose pixel is not in `keep [H, W]` (all layers).
+
+  `border`: the predictor's band width (px per side); the band's Gaussians are dropped
+  (`keep` is padded with False to (H + 2 border) x (W + 2 border)).
+  """
+  if border < 0:
+    raise ValueError(f"border must be >= 0, got {border}")
+  per_pixel = jnp.pad(jnp.asarray(keep, bool), border, constant_values=False).reshape(-1)
   layers = new.capacity // per_pixel.shape[0]
-  if layers * per_pixel.shape[0] != new.capacity:
+  if layers < 1 or layers * per_pixel.shape[0] != new.capacity:
+    h, w = keep.shape
     raise ValueError(f"{new.capacity} Gaussians are not a whole number of layers of "
-                     f"{per_pixel.shape[0]} pixels")
+                     f"{w + 2 * border}x{h + 2 * border} pixels ({w}x{h} keep mask, border "
+                     f"{border}); is the predictor's border passed?")
   return dataclasses.replace(new, valid=new.valid & jnp.tile(per_pixel, layers))
 
 

@@ -100,16 +100,19 @@ class Completion:
   caption: str
 
 
-def run(config, workdir: str) -> dict:
+def run(config, workdir: str, *, overwrite: bool = False) -> dict:
   """Runs the whole job; returns the metrics dict. Raises UserError for bad input."""
-  return complete(config, workdir).metrics
+  return complete(config, workdir, overwrite=overwrite).metrics
 
 
-def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Completion:
+def complete(config, workdir: str, *, renderer: Renderer | None = None,
+             overwrite: bool = False) -> Completion:
   """Runs the whole job, writes the workdir, returns a `Completion`.
 
   `renderer`: a `Renderer` of the same render settings to reuse (its compiled
-  functions carry over between runs, e.g. the scenes of an evaluation).
+  functions carry over between runs, e.g. the scenes of an evaluation). `overwrite`: a
+  non-empty workdir that holds no fd_jax run is moved aside on success instead of
+  refused (`fd_jax.data.io.StagedWorkdir`).
   """
   validate_config(config)
   poses = schedule_lib.poses_from_config(config.schedule)
@@ -130,7 +133,7 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None) -> Compl
   depth_backend = make(backends.DEPTH_ESTIMATORS, "depth")
   predict = make_predictor(config)
   timing = {"input": time.perf_counter() - t}
-  stage = io_lib.StagedWorkdir(workdir)
+  stage = io_lib.StagedWorkdir(workdir, overwrite=overwrite)
   try:
     done = _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend,
                  predict, stage, renderer or Renderer(config), timing)
@@ -171,7 +174,8 @@ def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, 
   initial_observed = {p: masking.coverage_mask(renderer(scene0, p.camera(view.camera)).alpha,
                                                threshold=config.mask.alpha_threshold)
                       for p in eval_poses}
-  per_pixel = scene0.capacity // (view.camera.width * view.camera.height)
+  b = int(predict.border)  # R0 keeps a predictor's border band: layers x (H+2b) x (W+2b)
+  per_pixel = scene0.capacity // ((view.camera.width + 2 * b) * (view.camera.height + 2 * b))
   bound = gs.num_valid(scene0) + per_pixel * sum(int((~initial_observed[p]).sum())
                                                  for p in poses)
   state = stages.start(config, view, scene0, capacity=bound)

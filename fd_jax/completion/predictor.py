@@ -3,16 +3,18 @@
   image [H, W, 3] float32 in [0, 1]; depth [H, W] float32 camera z in metres (> 0).
   The Gaussian of pixel (u, v) sits on its ray at the given depth:
     mean = depth * K^-1 [u + 0.5, v + 0.5, 1]   (camera coordinates, OpenCV axes).
-  Output scenes are in CAMERA coordinates of the given camera, with N = H * W * layers
-  Gaussians in row-major pixel order (layer-major when there are two layers), so the
-  Gaussian of pixel i of layer l is at index l * H * W + i. `merge.to_world` moves
-  them (means and rotations) into world space.
+  Output scenes are in CAMERA coordinates of the given camera, with
+  N = (H + 2b) * (W + 2b) * layers Gaussians in row-major pixel order (layer-major when
+  there are several layers), where b is the predictor's `border` (px per side; 0 except
+  for Flash3D keeping its padding band), so the Gaussian of pixel i of layer l is at index
+  l * (H + 2b) * (W + 2b) + i. `merge.to_world` moves them (means and rotations) into
+  world space.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +27,8 @@ __all__ = ["GaussianPredictor", "GeometricPredictor", "pixel_rays", "unproject"]
 
 class GaussianPredictor(Protocol):
   """image [H,W,3], depth [H,W], camera -> camera-space GaussianScene (see module doc)."""
+
+  border: int  # Gaussians for `border` px outside the image on every side (layout above)
 
   def __call__(self, image: jax.Array, depth: jax.Array,
                camera: camera_lib.Camera) -> gs.GaussianScene:
@@ -71,6 +75,7 @@ class GeometricPredictor:
   second_layer: bool = False
   second_layer_offset: float = 0.05
   second_layer_opacity: float = 0.5
+  border: ClassVar[int] = 0  # one Gaussian per image pixel only
 
   def __call__(self, image, depth, camera) -> gs.GaussianScene:
     image = jnp.asarray(image, jnp.float32)

@@ -212,11 +212,12 @@ def complete_view(config, inpainter, depth_backend, obs: Observation, *, prompt:
 # --- lift ------------------------------------------------------------------------------
 
 
-def _place(scene, new, hole, cam):
-  return gs.append_into_capacity(scene, merge.to_world(merge.keep_pixels(new, hole), cam))
+def _place(scene, new, hole, cam, border):
+  kept = merge.keep_pixels(new, hole, border=border)  # a predictor's border band is dropped
+  return gs.append_into_capacity(scene, merge.to_world(kept, cam))
 
 
-_place_jit = jax.jit(_place)
+_place_jit = jax.jit(_place, static_argnames="border")
 
 
 def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
@@ -225,18 +226,21 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
   them to world space and writes them into free slots of the scene; the completed view
   joins the frames. Returns the new state and the number of Gaussians added.
 
-  The predictor runs its own jitted program (Flash3D passes its weights as arguments, so
+  Gaussians of the predictor's `border` band (Flash3D's padding) are dropped: they lie
+  outside the new view, where no frame constrains them. The predictor runs its own
+  jitted program (Flash3D passes its weights as arguments, so
   they are not baked into a program as constants); placing is one jitted program per
   scene capacity. The capacity grows on the host only when the new Gaussians do not fit
   (never with `start`'s bound).
   """
   new = predict(view.image, view.depth, cam)
-  hole = jnp.asarray(hole)
-  added = int(np.asarray(hole).sum()) * (new.capacity // hole.size)
+  b = int(predict.border)
+  added = int(np.asarray(hole).sum()) * (
+      new.capacity // ((hole.shape[0] + 2 * b) * (hole.shape[1] + 2 * b)))
   scene = state.scene
   if gs.num_valid(scene) + added > scene.capacity:
     scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene) + added))
-  scene = _place_jit(scene, new, hole, cam)
+  scene = _place_jit(scene, new, jnp.asarray(hole), cam, border=b)
   return dataclasses.replace(state, scene=scene,
                              frames=state.frames + (Frame(cam, view.image, 1.0),)), added
 
