@@ -13,27 +13,58 @@ compiling call, the compile time (first call minus the median) and the process's
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import platform
 import resource
 import statistics
 import time
 
-import jax
+from fd_jax import cli
+from fd_jax.data import inputs
+from fd_jax.data import io as io_lib
+from fd_jax.errors import UserError
 
-from fd_jax.completion import flash3d, flash3d_checkpoint
-from fd_jax.data import synthetic
+
+class _Parser(argparse.ArgumentParser):
+  """argparse with the project's one-line errors (exit 2)."""
+
+  def error(self, message):
+    cli.fail(message)
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _parse_args(argv=None):
+  parser = _Parser(description=__doc__.splitlines()[0])
   parser.add_argument("--width", type=int, default=576)
   parser.add_argument("--height", type=int, default=320)
   parser.add_argument("--pad", type=int, default=32)
   parser.add_argument("--repeats", type=int, default=5)
   parser.add_argument("--params", default="")
   parser.add_argument("--markdown", action="store_true")
-  args = parser.parse_args()
+  args = parser.parse_args(argv)
+  for name in ("width", "height"):
+    if getattr(args, name) < inputs.MIN_SIDE_PX:
+      raise UserError(f"--{name}={getattr(args, name)} must be at least {inputs.MIN_SIDE_PX}")
+  if args.pad < 0:
+    raise UserError(f"--pad={args.pad} must be 0 or more")
+  if args.repeats < 1:
+    raise UserError(f"--repeats={args.repeats} must be 1 or more")
+  if args.params and not os.path.isfile(args.params):
+    raise UserError(f"--params {args.params} not found (write it with "
+                    "experiments/convert_flash3d.py)")
+  return args
+
+
+def main():
+  try:
+    _bench(_parse_args())
+  except UserError as e:
+    cli.fail(str(e))
+
+
+def _bench(args):
+  import jax  # pylint: disable=import-outside-toplevel
+  from fd_jax.completion import flash3d, flash3d_checkpoint  # pylint: disable=import-outside-toplevel
+  from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
 
   if args.params:
     params, _ = flash3d_checkpoint.load_params(args.params)
@@ -76,7 +107,7 @@ def main():
           f"{result['forward_ms']} | {result['min_ms']} | {result['compile_s']} | "
           f"{result['peak_rss_mb']:,} |")
   else:
-    print(json.dumps(result))
+    print(io_lib.dumps_json(result))
 
 
 if __name__ == "__main__":

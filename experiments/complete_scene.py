@@ -5,31 +5,27 @@ r"""Completes a 3D Gaussian scene from one image (FlashDreamer).
   python experiments/complete_scene.py --workdir runs/mine \
       --config.input.image=room.jpg --config.input.depth=room_depth.npy \
       --config.input.hfov_deg=70 --config.caption.prompt="a living room"
+
+A successful run replaces WORKDIR as a whole; a folder that holds something else is
+refused unless --overwrite (it is moved aside). See docs/outputs.md.
 """
 
-import logging
-import sys
+from fd_jax import cli
 
-from absl import app, flags
-from ml_collections import config_flags
+ROOT = cli.repo_root(__file__)
 
-from fd_jax.completion import pipeline
-from fd_jax.errors import UserError
+from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top,wrong-import-position
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/default.py", lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "Output folder.", required=True)
+_CONFIG = cli.define_config("configs/default.py")
+_WORKDIR = cli.define_workdir()
+_OVERWRITE = cli.define_overwrite()
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  logging.getLogger("jax").setLevel(logging.WARNING)
-  try:
-    pipeline.run(_CONFIG.value, _WORKDIR.value)
-  except UserError as e:
-    print(f"error: {e}", file=sys.stderr)
-    sys.exit(2)
+  cli.no_extra_args(argv)
+  cli.check_workdir(_WORKDIR.value)
+  pipeline.run(_CONFIG.value, _WORKDIR.value, overwrite=_OVERWRITE.value)
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -16,12 +16,17 @@ mismatches are errors that name the key. The output is written atomically.
 
 import hashlib
 import os
-import sys
 
-from absl import app, flags
+from absl import flags
 
+from fd_jax import cli
+
+ROOT = cli.repo_root(__file__)
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
 from fd_jax.completion import flash3d, flash3d_checkpoint
 from fd_jax.errors import UserError
+# pylint: enable=g-import-not-at-top,wrong-import-position
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Official Flash3D .pth file.",
                                   required=True)
@@ -72,13 +77,11 @@ def convert(checkpoint: str, output: str, *, allow_unknown: bool = False) -> dic
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  try:
-    report = convert(_CHECKPOINT.value, _OUTPUT.value, allow_unknown=_ALLOW_UNKNOWN.value)
-  except UserError as e:
-    print(f"error: {e}", file=sys.stderr)
-    sys.exit(2)
+  cli.no_extra_args(argv)
+  if not _OUTPUT.value.endswith(".npz"):
+    raise UserError(f"--output {_OUTPUT.value} must end in .npz")
+  cli.check_output_file(_OUTPUT.value, "--output")
+  report = convert(_CHECKPOINT.value, _OUTPUT.value, allow_unknown=_ALLOW_UNKNOWN.value)
   print(f"converted {report['converted']} tensors ({report['num_params']:,} parameters, "
         f"{report['layers']} Gaussians per pixel) -> {_OUTPUT.value}")
   for why, n in report["ignored"].items():
@@ -88,4 +91,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -4,33 +4,25 @@ r"""Evaluates methods on a Replica-20-layout dataset: per-angle FID, KID, CLIP, 
   python experiments/evaluate.py --config configs/eval_replica20.py \
       --config.data.root=/data/replica20 --workdir runs/eval_replica20
 Writes WORKDIR/results/{method}/{angle}/{scene}.png, table.json, table.md, plot.png
-(see fd_jax/evaluation.py and fd_jax/eval_table.py); a re-run skips finished scenes.
+(see fd_jax/evaluation/runner.py and table.py); a re-run skips finished scenes (every
+record is written atomically), and shards may share WORKDIR (docs/outputs.md).
 """
 
-import logging
-import sys
+from fd_jax import cli
 
-from absl import app, flags
-from ml_collections import config_flags
+ROOT = cli.repo_root(__file__)
 
-from fd_jax.errors import UserError
-from fd_jax.evaluation import runner as evaluation
+from fd_jax.evaluation import runner as evaluation  # pylint: disable=g-import-not-at-top,wrong-import-position
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/eval_synthetic.py",
-                                          lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "Output folder.", required=True)
+_CONFIG = cli.define_config("configs/eval_synthetic.py")
+_WORKDIR = cli.define_workdir(help_string="Output folder (shared by shards; resumable).")
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  logging.getLogger("jax").setLevel(logging.WARNING)
-  try:
-    evaluation.run(_CONFIG.value, _WORKDIR.value)
-  except UserError as e:
-    print(f"error: {e}", file=sys.stderr)
-    sys.exit(2)
+  cli.no_extra_args(argv)
+  cli.check_workdir(_WORKDIR.value)
+  evaluation.run(_CONFIG.value, _WORKDIR.value)
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -5,39 +5,41 @@ Uses the config's methods, angles and FID extractor; every method must have a re
 for the same scenes (a missing shard is named) unless --allow_partial.
 """
 
-import sys
+import os
 
-from absl import app, flags
-from ml_collections import config_flags
+from absl import flags
 
+from fd_jax import cli
+
+ROOT = cli.repo_root(__file__)
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
 from fd_jax.errors import UserError
 from fd_jax.evaluation import runner as evaluation
 from fd_jax.evaluation import table as eval_table
+# pylint: enable=g-import-not-at-top,wrong-import-position
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/eval_synthetic.py",
-                                          lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "The evaluation workdir (shared by shards).",
-                               required=True)
+_CONFIG = cli.define_config("configs/eval_synthetic.py")
+_WORKDIR = cli.define_workdir(help_string="The evaluation workdir (shared by shards).")
 _PARTIAL = flags.DEFINE_bool("allow_partial", False,
                              "Score each method on the scenes it has records for.")
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  cli.no_extra_args(argv)
+  if not os.path.isdir(_WORKDIR.value):
+    raise UserError(f"--workdir {_WORKDIR.value} is not a folder; give the evaluation workdir "
+                    "that experiments/evaluate.py wrote")
+  cli.check_workdir(_WORKDIR.value)
   config = _CONFIG.value
-  try:
-    methods = [m.name for m in evaluation.methods_from_config(config)]
-    extractor = config.metrics.fid_extractor
-    extractor = "inception_fid" if extractor == "auto" else (extractor or None)
-    table = eval_table.assemble(_WORKDIR.value, methods, config.eval.angles,
-                                extractor=extractor, allow_partial=_PARTIAL.value)
-    eval_table.write_table(_WORKDIR.value, table, extractor=extractor)
-  except UserError as e:
-    print(f"error: {e}", file=sys.stderr)
-    sys.exit(2)
+  methods = [m.name for m in evaluation.methods_from_config(config)]
+  extractor = config.metrics.fid_extractor
+  extractor = "inception_fid" if extractor == "auto" else (extractor or None)
+  table = eval_table.assemble(_WORKDIR.value, methods, config.eval.angles,
+                              extractor=extractor, allow_partial=_PARTIAL.value)
+  eval_table.write_table(_WORKDIR.value, table, extractor=extractor)
   print(f"wrote {_WORKDIR.value}/table.json, table.md, plot.png")
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

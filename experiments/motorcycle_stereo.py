@@ -14,24 +14,32 @@ B = 193.001 mm; Middlebury quotes pixel centres at integers, fd_jax at +0.5.
 
 from __future__ import annotations
 
-import json
-
 import cv2
 import numpy as np
-from absl import app, flags
-from ml_collections import config_flags
+from absl import flags
 
+from fd_jax import cli
+
+ROOT = cli.repo_root(__file__)
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
 from fd_jax.completion import pipeline
 from fd_jax.data import io as io_lib
+from fd_jax.errors import UserError
 from fd_jax.evaluation import metrics
 from fd_jax.render import camera as camera_lib
 from fd_jax.render import rasterizer
+# pylint: enable=g-import-not-at-top,wrong-import-position
 
 F_PX, CX0, CY, DOFFS, BASELINE_M = 994.978, 311.193, 254.877, 31.086, 0.193001
+MIN_SCALE, MAX_SCALE = 0.1, 2.0  # 74x50 to 1482x1000 px
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/default.py", lock_config=True)
-_SCALE = flags.DEFINE_float("scale", 0.5, "Resize factor of the 741x500 pair.")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Optional folder for renders and metrics.")
+_CONFIG = cli.define_config("configs/default.py")
+_SCALE = flags.DEFINE_float("scale", 0.5, f"Resize factor of the 741x500 pair "
+                            f"({MIN_SCALE} to {MAX_SCALE}).")
+_WORKDIR = cli.define_workdir(required=False,
+                              help_string="Optional folder for renders and metrics.")
+_OVERWRITE = cli.define_overwrite()
 
 
 def load_pair(scale: float):
@@ -76,16 +84,19 @@ def evaluate(config, scale: float = 0.5):
 
 
 def main(argv):
-  del argv
-  result, images = evaluate(_CONFIG.value, _SCALE.value)
-  print(json.dumps(result, indent=2))
+  cli.no_extra_args(argv)
+  if not MIN_SCALE <= _SCALE.value <= MAX_SCALE:
+    raise UserError(f"--scale={_SCALE.value} must be between {MIN_SCALE} and {MAX_SCALE}")
   if _WORKDIR.value:
-    stage = io_lib.StagedWorkdir(_WORKDIR.value)
-    io_lib.save_json(stage.file("metrics.json"), result)
-    for name in ("render", "left", "right", "covered"):
-      io_lib.save_png(stage.file(f"{name}.png"), images[name])
-    stage.commit()
+    cli.prepare_workdir(_WORKDIR.value, _OVERWRITE.value)
+  result, images = evaluate(_CONFIG.value, _SCALE.value)
+  print(io_lib.dumps_json(result, indent=2))
+  if _WORKDIR.value:
+    with io_lib.StagedWorkdir(_WORKDIR.value) as stage:
+      io_lib.save_json(stage.file("metrics.json"), result)
+      for name in ("render", "left", "right", "covered"):
+        io_lib.save_png(stage.file(f"{name}.png"), images[name])
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -52,6 +52,7 @@ def test_replica_layout_run_with_a_backward_pose(tmp_path):
   workdir = tmp_path / "run"
   proc = run_program(workdir, f"--config.input.dataset={data}", "--config.input.scene=2",
                      "--config.caption.backend=mapping", "--config.schedule.angles=(-10,)",
+                     "--config.input.crop_multiple=4",  # 192x108 kept whole: no 1.7x squash
                      "--config.schedule.backward=0.2")
   assert proc.returncode == 0, proc.stderr[-2000:]
   metrics = json.loads((workdir / "metrics.json").read_text())
@@ -69,7 +70,8 @@ def test_replica_layout_run_with_a_backward_pose(tmp_path):
 @pytest.mark.parametrize("case", [
     "missing_image", "not_an_image", "depth_wrong_shape", "depth_nan", "bad_intrinsics",
     "angle_out_of_range", "empty_schedule", "unknown_backend", "unwritable_workdir",
-    "unknown_preset", "zero_depth", "dataset_missing_gt",
+    "unknown_preset", "zero_depth", "dataset_missing_gt", "truncated_jpeg",
+    "depth_millimetres", "tiny_image", "squashed_aspect", "foreign_workdir",
 ])
 def test_bad_input_is_one_line_error_exit_2_no_outputs(tmp_path, case):
   img = _image(tmp_path)
@@ -111,11 +113,33 @@ def test_bad_input_is_one_line_error_exit_2_no_outputs(tmp_path, case):
       Image.fromarray(np.zeros((68, 120, 3), np.uint8)).save(data / sub / name)
     args = [f"--config.input.dataset={data}", "--config.input.scene=5",
             "--config.depth.input_backend=constant", "--config.schedule.angles=(10,-10)"]
+  elif case == "truncated_jpeg":
+    Image.open(img).save(tmp_path / "img.jpg")
+    data = (tmp_path / "img.jpg").read_bytes()
+    (tmp_path / "img.jpg").write_bytes(data[:len(data) // 2])
+    args[0] = f"--config.input.image={tmp_path / 'img.jpg'}"
+  elif case == "depth_millimetres":
+    np.save(depth, np.full((48, 64), 2000, np.uint16))
+  elif case == "tiny_image":
+    _image(tmp_path, "dot.png", size=(1, 1))
+    args = [f"--config.input.image={tmp_path / 'dot.png'}"]
+  elif case == "squashed_aspect":
+    _image(tmp_path, "pano.png", size=(2000, 40))
+    args = [f"--config.input.image={tmp_path / 'pano.png'}"]
+  elif case == "foreign_workdir":
+    workdir.mkdir()
+    (workdir / "notes.txt").write_text("mine")
   proc = run_program(workdir, *args)
   assert proc.returncode == 2, (proc.stdout[-500:], proc.stderr[-1500:])
   lines = [l for l in proc.stderr.strip().splitlines() if l.startswith("error:")]
   assert len(lines) == 1, proc.stderr
   assert "Traceback" not in proc.stderr
-  if case != "unwritable_workdir":
+  want = {"truncated_jpeg": "truncated or corrupt JPEG", "depth_millimetres": "millimetres",
+          "tiny_image": "at least 32 px", "squashed_aspect": "stretch",
+          "foreign_workdir": "holds no fd_jax run"}.get(case, "")
+  assert want in lines[0], lines[0]
+  if case == "foreign_workdir":
+    assert sorted(os.listdir(workdir)) == ["notes.txt"]
+  elif case != "unwritable_workdir":
     assert not workdir.exists()
   assert not [p for p in os.listdir(tmp_path) if "partial" in p]

@@ -375,3 +375,92 @@ def test_replica_depth_of_the_wrong_size(suite_copy):
   view, _ = _load(_dataset_config(suite_copy))  # The depth file is optional.
   assert view.depth is None
 
+
+
+# --- validation: sizes, aspect, depth values ------------------------------------------
+
+
+def _save_rgb(path, w, h):
+  Image.fromarray(np.random.default_rng(4).integers(0, 256, (h, w, 3), np.uint8)).save(path)
+  return str(path)
+
+
+def test_a_tiny_image_is_refused(tmp_path):
+  path = _save_rgb(tmp_path / "dot.png", 1, 1)
+  with pytest.raises(UserError, match=r"dot.png is 1x1; images must be at least 32 px a side"):
+    inputs.load_input(_image_config(path).input, [])
+  path = _save_rgb(tmp_path / "strip.png", 200, 31)
+  with pytest.raises(UserError, match="200x31"):
+    inputs.load_input(_image_config(path).input, [])
+
+
+@pytest.mark.parametrize("width, height", [(7, 64), (96, 0), (96, 31)])
+def test_a_tiny_working_size_is_refused(image_files, width, height):
+  c = _image_config(image_files[0])
+  c.input.width, c.input.height = width, height
+  with pytest.raises(UserError, match=r"input\.(width|height)=\d+: the working size must be "
+                     r"at least 32 px"):
+    inputs.load_input(c.input, [])
+  c = default.get_config()  # the synthetic room too
+  c.input.width = width if width < 32 else 64
+  c.input.height = height if height < 32 else 64
+  with pytest.raises(UserError, match="at least 32 px"):
+    inputs.load_input(c.input, [])
+
+
+def test_an_aspect_change_beyond_the_limit_is_refused_unless_asked_for(tmp_path):
+  path = _save_rgb(tmp_path / "pano.png", 10000, 40)
+  c = _image_config(path)
+  c.input.crop_multiple = 1
+  with pytest.raises(UserError, match=r"pano.png is 10000x40 .*stretch it 166.67x, over the 1.5x "
+                     "limit.*allow_aspect_change"):
+    inputs.load_input(c.input, [])
+  with c.unlocked():
+    c.input.allow_aspect_change = True
+  view = inputs.load_input(c.input, [])
+  assert view.image.shape == (64, 96, 3)
+  # Within the limit: 200x130 cropped to 192x128 (1.5) -> 128x64 (2.0) is 1.33x.
+  c = _image_config(_save_rgb(tmp_path / "ok.png", 200, 130))
+  c.input.width, c.input.height = 128, 64
+  assert inputs.load_input(c.input, []).image.shape == (64, 128, 3)
+
+
+def test_check_aspect_change_uses_the_cropped_size():
+  c = default.get_config().input
+  c.width, c.height, c.crop_multiple = 128, 72, 64
+  inputs.check_aspect_change((1200, 680), c, "x")  # 1152x640 -> 128x72: 1.01x
+  c.crop_multiple = 1
+  inputs.check_aspect_change((1200, 680), c, "x")
+  with pytest.raises(UserError, match="1.78x"):
+    inputs.check_aspect_change((680, 680), c, "x")
+
+
+@pytest.mark.parametrize("depth, match", [
+    (np.ones((H0, W0), bool), "is boolean"),
+    (np.full((H0, W0), 2 + 1j, np.complex128), "is complex"),
+    (np.full((H0, W0), 3000, np.int32), "looks like millimetres"),
+    (np.full((1, 1), 2.0, np.float32), r"has shape \(1, 1\) but the image is \(130, 200\) "
+     r"\(1x1: under 32 px a side"),
+])
+def test_load_input_depth_problems_are_named(image_files, tmp_path, depth, match):
+  path = str(tmp_path / "bad.npy")
+  np.save(path, depth)
+  with pytest.raises(UserError, match=match):
+    inputs.load_input(_image_config(image_files[0], path, fx=100.0).input, [])
+
+
+def test_load_input_text_named_npy_is_not_called_pickled(image_files, tmp_path):
+  path = tmp_path / "notes.npy"
+  path.write_text("depth in metres, see the paper")
+  with pytest.raises(UserError, match="not a NumPy .npy file") as e:
+    inputs.load_input(_image_config(image_files[0], str(path), fx=100.0).input, [])
+  assert "pickle" not in str(e.value)
+
+
+def test_load_input_truncated_jpeg_is_refused(tmp_path):
+  good = tmp_path / "good.jpg"
+  Image.fromarray(np.random.default_rng(5).integers(0, 256, (H0, W0, 3), np.uint8)).save(good)
+  data = good.read_bytes()
+  (tmp_path / "cut.jpg").write_bytes(data[:len(data) * 2 // 3])
+  with pytest.raises(UserError, match=r"cut.jpg is truncated or corrupt JPEG data"):
+    inputs.load_input(_image_config(str(tmp_path / "cut.jpg")).input, [])

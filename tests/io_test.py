@@ -97,6 +97,64 @@ def test_load_float_image_is_rejected(tmp_path):
     io.load_image(path)
 
 
+def _jpeg_bytes(tmp_path):
+  path = tmp_path / "good.jpg"
+  Image.fromarray(np.random.default_rng(7).integers(0, 256, (64, 80, 3), np.uint8)).save(
+      path, quality=90)
+  return path.read_bytes()
+
+
+def _png_bytes(tmp_path, dtype=np.uint8):
+  path = str(tmp_path / "good.png")
+  top = 255 if dtype == np.uint8 else 65535
+  assert cv2.imwrite(path, np.random.default_rng(8).integers(0, top, (40, 50, 3)).astype(dtype))
+  return open(path, "rb").read()
+
+
+def _damaged(tmp_path, case):
+  if case == "truncated_jpeg":
+    data = _jpeg_bytes(tmp_path)
+    return data[:len(data) // 2], "jpg"
+  if case == "corrupt_jpeg":  # zeroed entropy-coded bytes: libjpeg warns, decodes anyway
+    data = bytearray(_jpeg_bytes(tmp_path))
+    data[len(data) // 2:len(data) // 2 + 30] = bytes(30)
+    return bytes(data), "jpg"
+  if case == "truncated_png":
+    data = _png_bytes(tmp_path)
+    return data[:len(data) // 2], "png"
+  if case == "truncated_png16":
+    data = _png_bytes(tmp_path, np.uint16)
+    return data[:-40], "png"
+  if case == "bad_crc_png":
+    data = bytearray(_png_bytes(tmp_path))
+    data[200] ^= 0xFF
+    return bytes(data), "png"
+  if case == "empty":
+    return b"", "png"
+  raise AssertionError(case)
+
+
+@pytest.mark.parametrize("case", ["truncated_jpeg", "corrupt_jpeg", "truncated_png",
+                                  "truncated_png16", "bad_crc_png", "empty"])
+def test_load_image_refuses_damaged_files(tmp_path, capfd, case):
+  data, ext = _damaged(tmp_path, case)
+  path = tmp_path / f"bad.{ext}"
+  path.write_bytes(data)
+  with pytest.raises(UserError, match="truncated or corrupt|cannot read|empty file") as e:
+    io.load_image(str(path))
+  assert str(path) in str(e.value) and "\n" not in str(e.value)
+  # The decoder's own complaint is in the message, not loose on stderr.
+  assert "JPEG" not in capfd.readouterr().err
+
+
+def test_load_image_intact_files_leave_stderr_alone(tmp_path, capfd):
+  path = tmp_path / "ok.jpg"
+  path.write_bytes(_jpeg_bytes(tmp_path))
+  print("before", file=__import__("sys").stderr)
+  assert io.load_image(str(path)).shape == (64, 80, 3)
+  assert capfd.readouterr().err == "before\n"  # fd 2 restored after the decode
+
+
 # --- load_depth -----------------------------------------------------------------------
 
 
@@ -131,25 +189,75 @@ def test_load_depth_rejects_8_bit_and_colour_png(tmp_path):
     io.load_depth(path3, png_scale=0.001)
 
 
-@pytest.mark.parametrize("array", [
-    np.ones((H, W, 2), np.float32),  # 3-D
-    np.ones((W,), np.float32),  # 1-D
-    np.ones((H, W), bool),  # not numeric
+@pytest.mark.parametrize("array, match", [
+    (np.ones((H, W, 2), np.float32), r"one 2-D map \[H, W\], got shape \(20, 30, 2\)"),
+    (np.ones((W,), np.float32), r"one 2-D map \[H, W\], got shape \(30,\)"),
+    (np.ones((H, W), bool), "is boolean"),
+    (np.ones((H, W), np.complex64), "is complex"),
+    (np.array([["a", "b"]]), "non-numeric type <U1"),
+    (np.zeros((H, W), [("a", np.float32)]), "non-numeric type"),
 ])
-def test_load_depth_rejects_non_2d_numeric_arrays(tmp_path, array):
+def test_load_depth_rejects_what_is_not_a_real_2d_map(tmp_path, array, match):
   path = str(tmp_path / "d.npy")
   np.save(path, array)
-  with pytest.raises(UserError, match="2-D numeric"):
+  with pytest.raises(UserError, match=match):
     io.load_depth(path, png_scale=0.001)
+
+
+def test_load_depth_keeps_a_1x1_map_and_squeezes_singletons(tmp_path):
+  # A 1x1 map is a size problem (inputs names it against the image), not a shape one.
+  np.save(str(tmp_path / "one.npy"), np.full((1, 1), 2.0))
+  assert io.load_depth(str(tmp_path / "one.npy"), png_scale=1.0).shape == (1, 1)
+  np.save(str(tmp_path / "one3.npy"), np.full((1, 1, 1, 1), 2.0))
+  assert io.load_depth(str(tmp_path / "one3.npy"), png_scale=1.0).shape == (1, 1)
+
+
+def test_load_depth_integer_npy_is_metres(tmp_path):
+  path = str(tmp_path / "d.npy")
+  np.save(path, np.full((H, W), 3, np.int32))
+  np.testing.assert_array_equal(io.load_depth(path, png_scale=0.001), 3.0)
+
+
+@pytest.mark.parametrize("values, fmt, match", [
+    (np.full((H, W), 3000, np.uint16), "npy", "median of 3000 m.*looks like millimetres; convert"),
+    (np.full((H, W), 3000.0), "npy", "looks like millimetres"),
+    (np.full((H, W), 3000, np.uint16), "png1", "looks like millimetres; set input.depth_png_scale"),
+    (np.full((H, W), 0.002), "npy", "below 0.01 m.*normalised or inverse depth"),
+])
+def test_load_depth_implausible_for_a_room(tmp_path, values, fmt, match):
+  if fmt == "npy":
+    path = str(tmp_path / "d.npy")
+    np.save(path, values)
+  else:
+    path = str(tmp_path / "d.png")
+    assert cv2.imwrite(path, values)
+  with pytest.raises(UserError, match=match):
+    io.load_depth(path, png_scale=1.0 if fmt == "png1" else 0.001)
+
+
+def test_load_depth_bad_png_scale(tmp_path):
+  path = str(tmp_path / "d.png")
+  assert cv2.imwrite(path, np.full((H, W), 2000, np.uint16))
+  for scale in (0.0, -1.0, float("nan")):
+    with pytest.raises(UserError, match="depth_png_scale"):
+      io.load_depth(path, png_scale=scale)
 
 
 def test_load_depth_unreadable_npy(tmp_path):
   (tmp_path / "text.npy").write_text("not an array")
-  with pytest.raises(UserError, match="cannot read depth"):
+  with pytest.raises(UserError, match=r"text.npy is not a NumPy .npy file \(no .npy header\)"):
     io.load_depth(str(tmp_path / "text.npy"), png_scale=0.001)
   np.save(str(tmp_path / "obj.npy"), np.array([{"a": 1}], dtype=object), allow_pickle=True)
-  with pytest.raises(UserError, match="cannot read depth"):
+  with pytest.raises(UserError, match="holds Python objects, not numbers"):
     io.load_depth(str(tmp_path / "obj.npy"), png_scale=0.001)
+  good = tmp_path / "good.npy"
+  np.save(str(good), np.full((H, W), 2.0))
+  (tmp_path / "cut.npy").write_bytes(good.read_bytes()[:200])
+  with pytest.raises(UserError, match="damaged .npy"):
+    io.load_depth(str(tmp_path / "cut.npy"), png_scale=0.001)
+  (tmp_path / "empty.npy").write_bytes(b"")
+  with pytest.raises(UserError, match="empty file"):
+    io.load_depth(str(tmp_path / "empty.npy"), png_scale=0.001)
   with pytest.raises(UserError, match="not found"):
     io.load_depth(str(tmp_path / "missing.npy"), png_scale=0.001)
 
@@ -218,6 +326,26 @@ def test_save_json_round_trip(tmp_path):
   assert list(json.loads(text)["psnr"]) == ["-30", "10"]  # Insertion order kept.
 
 
+def _strict_loads(text):
+  def refuse(name):
+    raise ValueError(f"non-standard JSON constant {name}")
+  return json.loads(text, parse_constant=refuse)
+
+
+def test_save_json_writes_non_finite_numbers_as_null(tmp_path):
+  obj = {"psnr_hole": float("nan"), "best": float("inf"), "worst": -np.inf,
+         "np": np.float32(np.nan), "ok": np.float64(2.5), "n": np.int64(3), "flag": np.bool_(True),
+         "arr": np.array([1.0, np.nan, np.inf]), "nested": [{"x": (float("nan"), 1)}]}
+  path = str(tmp_path / "m.json")
+  io.save_json(path, obj)
+  got = _strict_loads(open(path, encoding="utf-8").read())
+  assert got == {"psnr_hole": None, "best": None, "worst": None, "np": None, "ok": 2.5,
+                 "n": 3, "flag": True, "arr": [1.0, None, None], "nested": [{"x": [None, 1]}]}
+  assert _strict_loads(io.dumps_json({"a": float("nan")})) == {"a": None}
+  with pytest.raises(ValueError, match="non-standard"):
+    _strict_loads('{"a": NaN}')  # the parser the project's tests use is strict
+
+
 def test_save_npz_round_trip(tmp_path):
   arrays = {"means": np.random.default_rng(6).normal(size=(5, 3)).astype(np.float32),
             "valid": np.array([True, False, True]), "count": 3}
@@ -265,15 +393,17 @@ def _read_video(path):
 
 
 @pytest.mark.parametrize("h, w", [(H, W), (25, 33)])  # Odd sizes are padded to even.
-def test_save_mp4(tmp_path, h, w):
+def test_save_mp4_is_h264(tmp_path, h, w):
+  imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
   frames = _flat_frames(6, h, w)
   path = str(tmp_path / "t.mp4")
-  try:
-    io.save_mp4(path, frames, fps=10.0)
-  except RuntimeError as e:
-    assert not os.path.exists(path)
-    pytest.skip(f"no mp4v encoder: {e}")
+  io.save_mp4(path, frames, fps=10.0)
   assert _listing(tmp_path) == ["t.mp4"]
+  reader = imageio_ffmpeg.read_frames(path)
+  meta = next(reader)
+  reader.close()
+  assert meta["codec"].startswith("h264"), meta
+  assert tuple(meta["size"]) == (w + w % 2, h + h % 2) and meta["fps"] == pytest.approx(10.0)
   decoded = _read_video(path)
   assert len(decoded) == 6
   for got, want in zip(decoded, frames):
@@ -284,89 +414,9 @@ def test_save_mp4(tmp_path, h, w):
     np.testing.assert_allclose(got[-1, -1], want[0, 0], atol=0.08)
 
 
-# --- StagedWorkdir --------------------------------------------------------------------
-
-
-def test_staged_workdir_commit_moves_files_and_keeps_unrelated_ones(tmp_path):
-  workdir = tmp_path / "run"
-  (workdir / "old").mkdir(parents=True)
-  (workdir / "notes.txt").write_text("keep me")
-  (workdir / "old" / "x.txt").write_text("keep me too")
-  (workdir / "metrics.json").write_text("stale")
-  stage = io.StagedWorkdir(str(workdir))
-  assert os.path.isdir(stage.path) and os.path.dirname(stage.path) == str(tmp_path)
-  io.save_json(stage.file("metrics.json"), {"psnr": 20.0})
-  io.save_png(stage.file("views", "+10.png"), np.zeros((2, 2, 3)))
-  io.save_png(stage.file("views", "deep", "-10.png"), np.ones((2, 2, 3)))
-  assert not (workdir / "views").exists()  # Nothing visible before the commit.
-  assert (workdir / "metrics.json").read_text() == "stale"
-  stage.commit()
-  assert json.loads((workdir / "metrics.json").read_text()) == {"psnr": 20.0}
-  assert (workdir / "notes.txt").read_text() == "keep me"
-  assert (workdir / "old" / "x.txt").read_text() == "keep me too"
-  assert (workdir / "views" / "+10.png").is_file()
-  assert (workdir / "views" / "deep" / "-10.png").is_file()
-  assert not os.path.exists(stage.path)
-  assert _listing(tmp_path) == ["run"]
-
-
-def test_staged_workdir_commit_creates_a_new_workdir(tmp_path):
-  workdir = tmp_path / "a" / "b" / "run"  # Parents are created too.
-  stage = io.StagedWorkdir(str(workdir))
-  io.save_json(stage.file("m.json"), [1, 2])
-  stage.commit()
-  assert _listing(workdir) == ["m.json"]
-  assert _listing(workdir.parent) == ["run"]
-
-
-def test_staged_workdir_discard_leaves_nothing(tmp_path):
-  stage = io.StagedWorkdir(str(tmp_path / "run"))
-  io.save_json(stage.file("sub", "m.json"), {})
-  stage.discard()
+def test_save_mp4_without_the_encoder_raises_runtime_error(tmp_path, monkeypatch):
+  import sys  # pylint: disable=g-import-not-at-top
+  monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if not installed
+  with pytest.raises(RuntimeError, match="imageio-ffmpeg"):
+    io.save_mp4(str(tmp_path / "t.mp4"), _flat_frames(2, H, W))
   assert _listing(tmp_path) == []
-  existing = tmp_path / "kept"
-  existing.mkdir()
-  (existing / "a.txt").write_text("a")
-  stage = io.StagedWorkdir(str(existing))
-  io.save_json(stage.file("a.txt"), "replaced?")
-  stage.discard()
-  assert _listing(tmp_path) == ["kept"]
-  assert (existing / "a.txt").read_text() == "a"
-
-
-def test_staged_workdir_errors(tmp_path):
-  (tmp_path / "file").write_text("x")
-  with pytest.raises(UserError, match="not a folder"):
-    io.StagedWorkdir(str(tmp_path / "file"))
-  with pytest.raises(UserError, match="cannot create the workdir's parent"):
-    io.StagedWorkdir(str(tmp_path / "file" / "sub" / "run"))
-  assert _listing(tmp_path) == ["file"]
-
-
-@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
-                    reason="root can write into read-only folders")
-def test_staged_workdir_unwritable_parent(tmp_path):
-  parent = tmp_path / "ro"
-  parent.mkdir()
-  parent.chmod(0o555)
-  try:
-    with pytest.raises(UserError, match="not writable"):
-      io.StagedWorkdir(str(parent / "run"))
-    assert _listing(parent) == []
-  finally:
-    parent.chmod(0o755)
-
-
-def test_staged_workdir_unwritable_reported_without_permissions(tmp_path, monkeypatch):
-  """The same check, with write access denied by os.access (works as root too)."""
-  real_access = os.access
-  denied = str(tmp_path / "ro")
-  os.makedirs(denied)
-  monkeypatch.setattr(io.os, "access",
-                      lambda p, mode: False if os.path.abspath(p) == denied and mode & os.W_OK
-                      else real_access(p, mode))
-  with pytest.raises(UserError, match="not writable"):
-    io.StagedWorkdir(os.path.join(denied, "run"))
-  with pytest.raises(UserError, match="not writable"):  # An existing, read-only workdir.
-    io.StagedWorkdir(denied)
-  assert _listing(denied) == [] and _listing(tmp_path) == ["ro"]

@@ -2,6 +2,10 @@
 
   Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
   resize to the working size (width x height), intrinsics following every step.
+  Refused with a UserError naming the file: images, depth maps and working sizes under
+  `MIN_SIDE_PX` a side, and a resize that changes the cropped image's aspect ratio by
+  more than `MAX_ASPECT_CHANGE` (unless `input.allow_aspect_change`); depth values are
+  checked by `fd_jax.data.io.load_depth` and `validate_depth`.
   Output `InputView`: image float32 [h, w, 3] in [0, 1], depth float32 [h, w] metres
   or None, camera at the world origin (identity viewmat), ground truth
   {schedule.Pose: image [h, w, 3]} when known (the synthetic room, a dataset), and a name.
@@ -21,7 +25,12 @@ from fd_jax.data import replica, synthetic
 from fd_jax.errors import UserError
 from fd_jax.render import camera as camera_lib
 
-__all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth"]
+__all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth",
+           "check_image_size", "check_working_size", "check_aspect_change", "MIN_SIDE_PX",
+           "MAX_ASPECT_CHANGE"]
+
+MIN_SIDE_PX = 32  # Smallest image / depth / working side: 4 tiles of 8 px.
+MAX_ASPECT_CHANGE = 1.5  # Largest stretch of the aspect ratio that resizing may apply.
 
 
 @dataclasses.dataclass
@@ -33,9 +42,54 @@ class InputView:
   ground_truth: dict = dataclasses.field(default_factory=dict)
 
 
+def check_image_size(shape, what: str) -> None:
+  """Images must be at least MIN_SIDE_PX on each side."""
+  h, w = shape[:2]
+  if min(h, w) < MIN_SIDE_PX:
+    raise UserError(f"{what} is {w}x{h}; images must be at least {MIN_SIDE_PX} px a side")
+
+
+def check_working_size(cfg) -> tuple[int, int]:
+  """(width, height) of `config.input`, each an integer of at least MIN_SIDE_PX."""
+  sizes = {}
+  for k in ("width", "height"):
+    v = getattr(cfg, k)
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < MIN_SIDE_PX:
+      raise UserError(f"input.{k}={v!r}: the working size must be at least {MIN_SIDE_PX} px "
+                      "a side")
+    sizes[k] = int(v)
+  if int(cfg.crop_multiple) < 1:
+    raise UserError(f"input.crop_multiple={cfg.crop_multiple} must be 1 or more")
+  return sizes["width"], sizes["height"]
+
+
+def check_aspect_change(size, cfg, what: str) -> None:
+  """Refuses resizing a `size` = (w, h) image (after the centre crop) to the working
+  size when that stretches its aspect ratio by more than MAX_ASPECT_CHANGE, unless
+  `input.allow_aspect_change`."""
+  w, h = _cropped_size(size, int(cfg.crop_multiple))
+  change = (w / h) / (cfg.width / cfg.height)
+  change = max(change, 1.0 / change)
+  if change > MAX_ASPECT_CHANGE and not cfg.allow_aspect_change:
+    raise UserError(
+        f"{what} is {size[0]}x{size[1]} (cropped to {w}x{h}, aspect {w / h:.3g}); resizing it "
+        f"to the working size {cfg.width}x{cfg.height} (aspect {cfg.width / cfg.height:.3g}) "
+        f"would stretch it {change:.2f}x, over the {MAX_ASPECT_CHANGE}x limit: set "
+        "input.width/height to the image's aspect, or input.allow_aspect_change=True")
+
+
+def _cropped_size(size, multiple: int):
+  w, h = size
+  m = max(int(multiple), 1)
+  return (w // m) * m or w, (h // m) * m or h
+
+
 def validate_depth(depth: np.ndarray, shape, what: str) -> np.ndarray:
   if depth.shape != tuple(shape):
-    raise UserError(f"{what} has shape {depth.shape} but the image is {tuple(shape)}; "
+    hint = (f" ({depth.shape[1]}x{depth.shape[0]}: under {MIN_SIDE_PX} px a side, not a "
+            "depth map of the image)" if depth.ndim == 2 and min(depth.shape) < MIN_SIDE_PX
+            else "")
+    raise UserError(f"{what} has shape {depth.shape} but the image is {tuple(shape)}{hint}; "
                     "they must match")
   bad = ~np.isfinite(depth) | (depth <= 0)
   if bad.any():
@@ -55,8 +109,7 @@ def preprocess(image, depth, cam: camera_lib.Camera, *, crop_multiple: int, widt
                height: int):
   """Centre crop to multiples, resize to width x height; returns (image, depth, camera)."""
   h, w = image.shape[:2]
-  m = max(int(crop_multiple), 1)
-  ch, cw = (h // m) * m or h, (w // m) * m or w
+  cw, ch = _cropped_size((w, h), crop_multiple)
   top, left = (h - ch) // 2, (w - cw) // 2
   image = image[top:top + ch, left:left + cw]
   cam = camera_lib.crop(cam, left, top, cw, ch)
@@ -130,6 +183,8 @@ def _dataset_input(cfg, poses) -> InputView:
                     f"{', '.join(scenes)}")
   image = io_lib.load_image(paths["input"])
   h, w = image.shape[:2]
+  check_image_size(image.shape, f"input image {paths['input']}")
+  check_aspect_change((w, h), cfg, f"input image {paths['input']}")
   depth_path = cfg.depth or (paths["depth"] if os.path.isfile(paths["depth"]) else "")
   depth = _read_depth(depth_path, cfg.depth_png_scale, (h, w))
   if (w, h) != replica.SIZE and not (cfg.fx or cfg.hfov_deg):
@@ -161,6 +216,7 @@ def _dataset_input(cfg, poses) -> InputView:
 
 def load_input(cfg, poses) -> InputView:
   """Builds I0 from `config.input`; ground truth (when known) at each `schedule.Pose`."""
+  check_working_size(cfg)
   if cfg.dataset:
     if cfg.image:
       raise UserError("give either input.image or input.dataset, not both")
@@ -171,6 +227,8 @@ def load_input(cfg, poses) -> InputView:
     return _synthetic_input(cfg, poses)
   image = io_lib.load_image(cfg.image)
   h, w = image.shape[:2]
+  check_image_size(image.shape, f"input image {cfg.image}")
+  check_aspect_change((w, h), cfg, f"input image {cfg.image}")
   depth = _read_depth(cfg.depth, cfg.depth_png_scale, (h, w))
   fx, fy, cx, cy = _intrinsics(cfg, w, h)
   cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
