@@ -157,7 +157,7 @@ def save_params(path: str, flat: dict, *, source: dict | None = None) -> None:
               "shapes": {k: list(np.shape(v)) for k, v in sorted(flat.items())},
               "source": source or {}}
   arrays = {k: np.asarray(v, np.float32) for k, v in flat.items()}
-  arrays[MANIFEST_KEY] = np.array(json.dumps(manifest))
+  arrays[MANIFEST_KEY] = np.array(io_lib.dumps_json(manifest))
   with io_lib.atomic_write(path) as f:
     np.savez(f, **arrays)
 

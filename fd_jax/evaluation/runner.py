@@ -189,6 +189,10 @@ def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, in
   return size
 
 
+def _fmt_db(value) -> str:
+  return "n/a" if value is None else f"{value:.2f}"
+
+
 class SceneEvaluator:
   """Runs methods on scenes of one dataset and writes their results and records.
 
@@ -310,7 +314,7 @@ class SceneEvaluator:
     record["timing_s"] = round(time.perf_counter() - t0, 2)
     io_lib.save_json(rec_path, record)
     self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
-             + " ".join(f"{record['angles'][angle_key(a)]['psnr']:.2f}" for a in self.angles))
+             + " ".join(_fmt_db(record["angles"][angle_key(a)]["psnr"]) for a in self.angles))
     return record
 
   def _score(self, scene, images, holes, caption) -> dict:
@@ -406,6 +410,7 @@ def run(config, workdir: str) -> dict | None:
     log_lines.append(msg)
 
   extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
+  io_lib.check_writable_folder(workdir)
   os.makedirs(workdir, exist_ok=True)
   io_lib.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
                    json.loads(config.to_json_best_effort()))
