@@ -1,4 +1,5 @@
-"""The evaluation table: per-scene records (fd_jax.evaluation.runner) -> table.json, table.md, plot.png.
+"""The evaluation table: per-scene records (fd_jax.evaluation.runner) -> table.json, table.md,
+plot.png and report.html (`fd_jax.evaluation.report`: the tables, the plot and every image).
 
   table[method][angle] = {"fid", "kid", "kid_std", "clip", "psnr", "ssim", "psnr_hole",
                           "n"}   (angle keys '-30', '+10', ...)
@@ -213,8 +214,10 @@ def plot(table: dict, path: str) -> None:
 
 
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
-  """table.json, table.md and plot.png in `workdir`."""
+  """table.json, table.md, plot.png and report.html in `workdir`."""
+  from fd_jax.evaluation import report  # pylint: disable=g-import-not-at-top  (imports this)
   io_lib.save_json(os.path.join(workdir, "table.json"), table)
   with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
     f.write(to_markdown(table, extractor=extractor))
   plot(table, os.path.join(workdir, "plot.png"))
+  report.write_report(workdir, table, extractor=extractor)

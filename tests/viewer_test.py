@@ -1,0 +1,349 @@
+"""The run viewer: splat conversion, run loading, the viser scene, view.py, the browser.
+
+The run fixture is written here the way the pipeline writes a run (cameras.json,
+input.png, scenes/*.npz, steps/*.png, scene.npz), from the synthetic room and the
+geometric predictor: R0 from I0 and its exact depth, then per pose the Gaussians of the
+pixels R_{i-1} leaves uncovered, lifted from the room's true view there.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fd_jax.completion import masking, merge, predictor
+from fd_jax.completion import schedule as schedule_lib
+from fd_jax.data import io as io_lib
+from fd_jax.data import synthetic
+from fd_jax.errors import UserError
+from fd_jax.render import camera as camera_lib
+from fd_jax.render import gaussians as gs
+from fd_jax.render import rasterizer
+from fd_jax.viewer import run as run_lib
+from fd_jax.viewer import splats
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _save_scene(path, scene):
+  scene = gs.compact(scene)
+  io_lib.save_npz(path, sh_degree=scene.sh_degree,
+                  **{k: getattr(scene, k) for k in splats.SCENE_KEYS})
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+  """A real run of the pipeline (the smoke config: the embedded room at 128x72, two
+  poses), as `experiments/complete_scene.py` writes it."""
+  from configs import default  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top
+  c = default.get_config("smoke")
+  c.output.turntable = False
+  c.caption.prompt = "a small test room with pictures on the walls"
+  w = str(tmp_path_factory.mktemp("run") / "run")
+  pipeline.run(c, w)
+  return w
+
+
+# -- splats.to_viser ----------------------------------------------------------------------
+
+
+def test_to_viser_activates_and_drops_invalid_slots():
+  rng = np.random.default_rng(0)
+  n = 5
+  quats = rng.normal(size=(n, 4)) * 3.0  # not unit: normalised inside
+  log_scales = rng.normal(size=(n, 3)) - 2.0
+  sh = rng.normal(size=(n, 4, 3))
+  logits = rng.normal(size=(n,))
+  valid = np.array([True, False, True, True, False])
+  scene = gs.make_scene(means=rng.normal(size=(n, 3)), quats=quats, log_scales=log_scales,
+                        opacity_logits=logits, sh=sh, valid=valid, sh_degree=1)
+  centers, covs, rgbs, opacities = splats.to_viser(scene)
+  keep = np.flatnonzero(valid)
+  assert centers.shape == (3, 3) and covs.shape == (3, 3, 3)
+  assert rgbs.shape == (3, 3) and opacities.shape == (3, 1)
+  np.testing.assert_allclose(centers, np.asarray(scene.means)[keep], rtol=1e-6)
+  np.testing.assert_allclose(opacities[:, 0], 1 / (1 + np.exp(-logits[keep])), rtol=1e-5)
+  np.testing.assert_allclose(rgbs, np.clip(0.28209479177387814 * sh[keep, 0] + 0.5, 0, 1),
+                             rtol=1e-5, atol=1e-7)
+  for j, i in enumerate(keep):
+    # Independent reference: scipy-free rotation of a wxyz quaternion, then R S S R^T.
+    w, x, y, z = quats[i] / np.linalg.norm(quats[i])
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    s = np.exp(log_scales[i])
+    np.testing.assert_allclose(covs[j], r @ np.diag(s * s) @ r.T, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(covs[j], covs[j].T, atol=1e-9)
+
+
+def test_to_viser_axis_aligned_scales_and_xyzw_mixup_would_show():
+  # A 90 degree rotation about z (wxyz = (c, 0, 0, c)) swaps the x and y variances;
+  # reading it as xyzw would rotate about x and swap y and z instead.
+  c = np.sqrt(0.5)
+  scene = gs.make_scene(means=np.zeros((1, 3)), quats=[[c, 0, 0, c]],
+                        scales=[[0.1, 0.2, 0.3]], opacities=[0.5], colors=[[1.2, 0.5, -0.1]])
+  _, covs, rgbs, opacities = splats.to_viser(scene)
+  np.testing.assert_allclose(np.diag(covs[0]), [0.04, 0.01, 0.09], atol=1e-6)
+  np.testing.assert_allclose(rgbs[0], [1.0, 0.5, 0.0], atol=1e-6)  # clipped to [0, 1]
+  np.testing.assert_allclose(opacities[0], [0.5], atol=1e-6)
+
+
+def test_load_npz_round_trip_and_errors(tmp_path):
+  scene = gs.make_scene(means=np.ones((4, 3)), colors=np.full((4, 3), 0.3), sh_degree=1)
+  _save_scene(str(tmp_path / "s.npz"), scene)
+  back = splats.load_npz(str(tmp_path / "s.npz"))
+  assert back.sh_degree == 1 and back.capacity == 4
+  np.testing.assert_array_equal(np.asarray(back.sh), np.asarray(scene.sh))
+  with pytest.raises(UserError, match="missing"):
+    splats.load_npz(str(tmp_path / "nope.npz"))
+  np.savez(tmp_path / "bad.npz", means=np.zeros((2, 3)))
+  with pytest.raises(UserError, match="not a fd_jax scene"):
+    splats.load_npz(str(tmp_path / "bad.npz"))
+
+
+# -- run loading ---------------------------------------------------------------------------
+
+
+def test_load_run_reads_frames_and_names_problems(run_dir, tmp_path):
+  run = run_lib.load_run(run_dir)
+  assert (run.width, run.height) == (128, 72)
+  assert [f.tag for f in run.frames] == ["input", "+10", "-10"]
+  assert run.yaw_range == (-10.0, 10.0)
+  assert run.caption.startswith("a small test room")
+  assert set(run.frames[1].images) == {"render", "mask", "inpainted"}
+  cam = run.camera(run.frames[1])
+  np.testing.assert_allclose(np.asarray(cam.viewmat), run.frames[1].viewmat, atol=1e-6)
+  with pytest.raises(UserError, match="not a run .*cameras.json"):
+    run_lib.load_run(str(tmp_path))
+  with pytest.raises(UserError, match="not a folder"):
+    run_lib.load_run(str(tmp_path / "missing"))
+  broken = tmp_path / "broken"
+  shutil.copytree(run_dir, broken)
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  data["frames"][1]["mask"] = "steps/nope.png"
+  (broken / "cameras.json").write_text(json.dumps(data))
+  with pytest.raises(UserError, match="steps/nope.png is missing"):
+    run_lib.load_run(str(broken))
+
+
+# -- the viser scene (a live server, no browser) ------------------------------------------
+
+
+def _viser_or_skip():
+  return pytest.importorskip("viser", reason="the [viewer] extra (viser) is not installed")
+
+
+def test_camera_pose_inverts_the_viewmat(run_dir):
+  _viser_or_skip()
+  from fd_jax.viewer import scene as scene_lib
+  import viser.transforms as vtf
+  run = run_lib.load_run(run_dir)
+  cam = camera_lib.move_backward(run.camera(run.frames[1]), 0.3)
+  wxyz, position, fov = scene_lib.camera_pose(cam)
+  c2w = np.eye(4)
+  c2w[:3, :3], c2w[:3, 3] = vtf.SO3(wxyz).as_matrix(), position
+  np.testing.assert_allclose(c2w @ np.asarray(cam.viewmat), np.eye(4), atol=1e-5)
+  assert fov == pytest.approx(2 * np.arctan(36 / float(cam.fy)))
+
+
+def test_viewer_builds_every_scene_and_switches(run_dir):
+  _viser_or_skip()
+  from fd_jax import viewer
+  server, view = viewer.serve(run_dir, port=0)
+  try:
+    keys = [c.key for c in view.choices]
+    assert keys == ["final", "00_input", "01_+10", "02_-10"]
+    assert view.current == "final" and view._nodes["final"].visible
+    view.gui["scene"].value = "R0 (input only)"  # as the dropdown would
+    view.show_scene("00_input")
+    assert not view._nodes["final"].visible and view._nodes["00_input"].visible
+    r0 = splats.load_npz(os.path.join(run_dir, "scenes", "00_input.npz"))
+    assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 128 * 72
+    assert len(view.splats("final")[0]) > len(view.splats("00_input")[0])
+    assert sorted(view._frustums) == [0, 1, 2]
+    view.set_image_kind("mask")
+    mask = view._frustums[1][0].image
+    assert mask.shape == (72, 128, 3) and set(np.unique(mask)) <= {0, 255}
+    assert view.gui["yaw"].min == -10.0 and view.gui["yaw"].max == 10.0
+    yawed = view.yaw_camera(10.0)
+    np.testing.assert_allclose(np.asarray(yawed.viewmat), run_lib.load_run(run_dir)
+                               .frames[1].viewmat, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown scene"):
+      view.show_scene("nope")
+  finally:
+    server.stop()
+
+
+# -- experiments/view.py -------------------------------------------------------------------
+
+
+def _view(*args, pre=""):
+  code = (f"{pre}import runpy, sys; sys.argv = ['view.py'] + {list(args)!r}; "
+          "runpy.run_path('experiments/view.py', run_name='__main__')")
+  return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                        text=True, timeout=120)
+
+
+def test_view_errors_are_one_line(run_dir, tmp_path):
+  _viser_or_skip()
+  r = _view(f"--workdir={tmp_path}")
+  assert r.returncode == 2 and r.stderr.strip().startswith("error: ")
+  assert "cameras.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+  import socket
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    busy = s.getsockname()[1]
+    r = _view(f"--workdir={run_dir}", f"--port={busy}")
+  assert r.returncode == 2 and "busy" in r.stderr, r.stderr
+  assert len(r.stderr.strip().splitlines()) == 1
+  # Without the extra: viser made unimportable.
+  r = _view(f"--workdir={run_dir}", pre="import sys; sys.modules['viser'] = None; ")
+  assert r.returncode == 2 and "[viewer] extra" in r.stderr, r.stderr
+  assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_export_writes_the_client_with_the_recording(run_dir, tmp_path):
+  _viser_or_skip()
+  out = str(tmp_path / "static")
+  r = _view(f"--workdir={run_dir}", f"--export={out}")
+  assert r.returncode == 0, r.stderr
+  html = open(os.path.join(out, "index.html"), encoding="utf-8").read()
+  assert "__VISER_EMBED_DATA__" in html
+  data = open(os.path.join(out, "scene.viser"), "rb").read()
+  assert len(data) > 1000
+
+
+# -- in a real browser (headless Chromium) -------------------------------------------------
+
+import browser  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+_CANVAS = (1024, 576)  # CSS px = device px (scale 1): 8x the run's 128x72
+_DOCS = os.environ.get("FD_JAX_WRITE_DOCS_IMAGES") == "1"
+
+
+def _browser_or_skip():
+  _viser_or_skip()
+  why = browser.missing()
+  if why:
+    pytest.skip(f"browser tests need {why}")
+
+
+def _png(data: bytes) -> np.ndarray:
+  import io
+  from PIL import Image
+  return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), np.float32) / 255.0
+
+
+def _psnr(a, b):
+  return float(-10 * np.log10(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+def _settled(session, selector, *, timeout_s=90.0):
+  """The screenshot of `selector` once two in a row agree (splats sorted, faded in)."""
+  import time
+  deadline = time.monotonic() + timeout_s
+  prev = _png(session.screenshot(selector=selector))
+  while True:
+    time.sleep(1.0)
+    cur = _png(session.screenshot(selector=selector))
+    if np.abs(cur - prev).max() <= 2 / 255 or time.monotonic() > deadline:
+      return cur
+    prev = cur
+
+
+def _close_notifications(session):
+  for button in session.page.locator(".mantine-Notification-closeButton").all():
+    button.click()
+
+
+@pytest.mark.slow
+def test_viewer_in_chromium_matches_fd_jax_render(run_dir):
+  _browser_or_skip()
+  from fd_jax import viewer
+  server, view = viewer.serve(run_dir, port=0)
+  url = f"http://127.0.0.1:{server.get_port()}/"
+  final = splats.load_npz(os.path.join(run_dir, "scene.npz"))
+  try:
+    with browser.session((1400, _CANVAS[1])) as s:
+      s.goto(url)
+      s.wait_for("window.__viserMutable && window.__viserMutable.canvas && window"
+                 ".__viserMutable.canvas.getBoundingClientRect().width < window.innerWidth")
+      # Size the window so that the canvas (beside the docked panel) is exactly _CANVAS.
+      rect = s.page.evaluate("(() => { const r = window.__viserMutable.canvas"
+                             ".getBoundingClientRect(); return [r.width, r.height]; })()")
+      s.page.set_viewport_size({"width": int(1400 - rect[0] + _CANVAS[0]),
+                                "height": _CANVAS[1]})
+      s.wait_for(f"window.__viserMutable.canvas.width === {_CANVAS[0]} && "
+                 f"window.__viserMutable.canvas.height === {_CANVAS[1]}")
+      _close_notifications(s)
+      view.set_cameras_visible(False)  # as the "show cameras" checkbox does
+      psnrs = {}
+      for yaw in (0.0, 20.0):
+        cam = view.yaw_camera(yaw)
+        view.move_all(cam)  # the camera set from Python
+        shot = _settled(s, "canvas")
+        assert shot.shape == (_CANVAS[1], _CANVAS[0], 3)
+        ref = np.asarray(rasterizer.render(final, camera_lib.resize(cam, *_CANVAS),
+                                           background=jnp.zeros(3)).rgb)
+        psnrs[yaw] = _psnr(shot, np.clip(ref, 0, 1))
+        if _DOCS and yaw == 0.0:
+          io_lib.save_png(os.path.join(ROOT, "docs", "images", "viewer_vs_fd_jax.png"),
+                          np.concatenate([shot, np.clip(ref, 0, 1)], 1))
+      print(f"viewer vs fd_jax.render PSNR: yaw 0 {psnrs[0.0]:.2f} dB, yaw +20 "
+            f"{psnrs[20.0]:.2f} dB")
+      assert psnrs[0.0] >= 25.0 and psnrs[20.0] >= 25.0, psnrs
+      if _DOCS:
+        s.page.set_viewport_size({"width": 1400, "height": 700})
+        view.set_cameras_visible(True)
+        view.move_all(camera_lib.move_backward(view.yaw_camera(-15.0), 1.2))
+        _settled(s, "canvas")
+        s.screenshot(os.path.join(ROOT, "docs", "images", "viewer.png"))
+      assert not browser.unexpected(s.errors), s.errors
+  finally:
+    server.stop()
+
+
+@pytest.mark.slow
+def test_static_export_opens_from_http_server(run_dir, tmp_path):
+  _browser_or_skip()
+  from fd_jax import viewer
+  out = str(tmp_path / "static")
+  viewer.export_run(run_dir, out)
+  with browser.static_server(out) as url, browser.session((800, 450)) as s:
+    s.goto(url)
+    s.wait_for("window.__viserMutable && window.__viserMutable.canvas && "
+               "Object.keys(window.__viserSceneTree.getState())"
+               ".filter(k => k.startsWith('/scene/')).length === 4")
+    _close_notifications(s)
+    shot = _settled(s, "canvas")
+    assert shot.std() > 0.05  # the room, not an empty canvas
+    names = set(s.page.evaluate("Object.keys(window.__viserSceneTree.getState())"))
+    assert {"/cameras/00", "/cameras/01", "/cameras/02"} <= names
+    assert not browser.unexpected(s.errors), s.errors
+
+
+def test_view_serves_and_prints_the_url(run_dir):
+  _viser_or_skip()
+  import urllib.request
+  proc = subprocess.Popen([sys.executable, "experiments/view.py", f"--workdir={run_dir}",
+                           "--port=0"], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+  try:
+    for _ in range(20):  # viser's own banner comes first
+      line = proc.stdout.readline()
+      if line.startswith("viewer of ") or not line:
+        break
+    assert line.startswith("viewer of ") and "http://127.0.0.1:" in line, line
+    url = line.split()[3]
+    with urllib.request.urlopen(url, timeout=30) as r:
+      assert r.status == 200 and b"<html" in r.read(2000).lower()
+  finally:
+    proc.terminate()
+    proc.wait(timeout=30)
