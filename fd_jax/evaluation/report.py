@@ -22,7 +22,7 @@ import os
 from fd_jax.data import io as io_lib
 from fd_jax.data import replica
 from fd_jax.evaluation import layout
-from fd_jax.evaluation import table as table_lib
+from fd_jax.evaluation import records as records_lib
 
 __all__ = ["write_report", "to_html"]
 
@@ -65,8 +65,8 @@ def _metric_tables(table: dict) -> list[str]:
   methods = list(table)
   angles = list(next(iter(table.values())))
   out = []
-  for name in table_lib.METRICS:
-    lower = name in table_lib._LOWER_IS_BETTER  # pylint: disable=protected-access
+  for name in records_lib.METRICS:
+    lower = name in records_lib.LOWER_IS_BETTER
     best = {}
     for a in angles:
       vals = [table[m][a][name] for m in methods if table[m][a][name] is not None]
@@ -80,7 +80,7 @@ def _metric_tables(table: dict) -> list[str]:
       for a in angles:
         cell = table[m][a]
         v = cell[name]
-        text = html.escape(table_lib._fmt(name, v))  # pylint: disable=protected-access
+        text = html.escape(records_lib.fmt(name, v))
         if v is not None and len(methods) > 1 and v == best.get(a):
           text = f"<b>{text}</b>"
         cells.append(f"<td>{text}<span class=\"n\">n={int(cell['n'])}</span></td>")
@@ -139,7 +139,7 @@ def to_html(workdir: str, table: dict, *, extractor: str | None = "inception_fid
             thumb_width: int = 192) -> str:
   """The report page of `table` (from `fd_jax.evaluation.table.assemble`) over `workdir`."""
   methods = list(table)
-  records = table_lib.load_records(workdir, methods)
+  records = records_lib.load_records(workdir, methods)
   angles = list(next(iter(table.values())))
   ns = sorted({table[m][a]["n"] for m in methods for a in angles})
   parts = ["<!DOCTYPE html>", "<html><head><meta charset=\"utf-8\">",

@@ -24,29 +24,10 @@ from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout
+from fd_jax.evaluation import report
+from fd_jax.evaluation.records import LOWER_IS_BETTER, METRICS, fmt, load_records
 
 __all__ = ["METRICS", "load_records", "expected_scenes", "assemble", "write_table", "to_markdown", "plot"]
-
-METRICS = ("fid", "kid", "clip", "psnr", "ssim", "psnr_hole")
-_LOWER_IS_BETTER = {"fid", "kid"}
-_FORMAT = {"fid": "{:.1f}", "kid": "{:.4f}", "clip": "{:.3f}", "psnr": "{:.2f}",
-           "ssim": "{:.3f}", "psnr_hole": "{:.2f}"}
-
-
-def load_records(workdir: str, methods) -> dict:
-  """{method: {scene: record}} of every record on disk for `methods` (in that order)."""
-  out = {}
-  for m in methods:
-    folder = os.path.join(workdir, "records", m)
-    recs = {}
-    if os.path.isdir(folder):
-      for name in sorted(os.listdir(folder)):
-        if name.endswith(".json"):
-          with open(os.path.join(folder, name), encoding="utf-8") as f:
-            recs[name[:-len(".json")]] = json.load(f)
-    out[m] = recs
-  return out
-
 
 def _features(workdir, extractor, method, scenes):
   """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
@@ -117,10 +98,6 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
   return table
 
 
-def _fmt(metric, value):
-  return "n/a" if value is None else _FORMAT[metric].format(value)
-
-
 def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
   """The paper's Table 1 layout (methods as rows, angles as column groups) + one table
   per metric (methods x angles, the best value of each column in bold)."""
@@ -135,10 +112,10 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
   lines.append("| " + " | ".join(head) + " |")
   lines.append("| --- |" + " ---: |" * (len(head) - 1))
   for m in methods:
-    cells = [_fmt(name, table[m][a][name]) for a in angles for name in METRICS]
+    cells = [fmt(name, table[m][a][name]) for a in angles for name in METRICS]
     lines.append(f"| {m} | " + " | ".join(cells) + " |")
   for name in METRICS:
-    better = "lower" if name in _LOWER_IS_BETTER else "higher"
+    better = "lower" if name in LOWER_IS_BETTER else "higher"
     lines += ["", f"**{name}** ({better} is better)", "",
               "| method | " + " | ".join(f"{a}°" for a in angles) + " |",
               "| --- |" + " ---: |" * len(angles)]
@@ -146,12 +123,12 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
     for a in angles:
       vals = [table[m][a][name] for m in methods if table[m][a][name] is not None]
       if vals:
-        best[a] = min(vals) if name in _LOWER_IS_BETTER else max(vals)
+        best[a] = min(vals) if name in LOWER_IS_BETTER else max(vals)
     for m in methods:
       cells = []
       for a in angles:
         v = table[m][a][name]
-        s = _fmt(name, v)
+        s = fmt(name, v)
         cells.append(f"**{s}**" if v is not None and len(methods) > 1 and v == best.get(a) else s)
       lines.append(f"| {m} | " + " | ".join(cells) + " |")
   return "\n".join(lines) + "\n"
@@ -176,7 +153,7 @@ def plot(table: dict, path: str) -> None:
     ox, oy = (idx % 3) * pw, (idx // 3) * ph
     x0, x1, y0, y1 = ox + pad, ox + pw - 14, oy + 26, oy + ph - 34
     d.rectangle([x0, y0, x1, y1], outline=(120, 120, 120))
-    better = "lower" if name in _LOWER_IS_BETTER else "higher"
+    better = "lower" if name in LOWER_IS_BETTER else "higher"
     d.text((x0, oy + 8), f"{name} ({better} is better)", fill="black")
     vals = [table[m][a][name] for m in methods for a in angles if table[m][a][name] is not None]
     if not vals:
@@ -215,7 +192,6 @@ def plot(table: dict, path: str) -> None:
 
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
   """table.json, table.md, plot.png and report.html in `workdir`."""
-  from fd_jax.evaluation import report  # pylint: disable=g-import-not-at-top  (imports this)
   io_lib.save_json(os.path.join(workdir, "table.json"), table)
   with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
     f.write(to_markdown(table, extractor=extractor))
