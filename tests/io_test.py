@@ -420,3 +420,11 @@ def test_save_mp4_without_the_encoder_raises_runtime_error(tmp_path, monkeypatch
   with pytest.raises(RuntimeError, match="imageio-ffmpeg"):
     io.save_mp4(str(tmp_path / "t.mp4"), _flat_frames(2, H, W))
   assert _listing(tmp_path) == []
+
+
+def test_atomic_writes_get_ordinary_permissions(tmp_path):
+  path = str(tmp_path / "x.png")
+  io.save_png(path, np.zeros((4, 4, 3), np.float32))
+  mask = os.umask(0)
+  os.umask(mask)
+  assert os.stat(path).st_mode & 0o777 == 0o666 & ~mask

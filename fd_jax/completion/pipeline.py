@@ -33,6 +33,7 @@ from fd_jax.completion.stages import initial_scene, make_predictor
 from fd_jax.data import inputs
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.progress import ProgressLog
 from fd_jax.render import gaussians as gs
 
 __all__ = ["validate_config", "run", "complete", "Completion", "Renderer", "make_predictor",
@@ -62,30 +63,6 @@ def validate_config(config) -> None:
                     "use mp4 or gif")
   if config.input.width <= 0 or config.input.height <= 0:
     raise UserError(f"working size {config.input.width}x{config.input.height} must be positive")
-
-
-class _Log:
-  """Progress to stdout and to log.txt in the staging folder, with elapsed time and ETA."""
-
-  def __init__(self, path):
-    self.lines = []
-    self.path = path
-    self.t0 = time.perf_counter()
-
-  def __call__(self, msg):
-    line = f"[{time.perf_counter() - self.t0:7.1f}s] {msg}"
-    print(line, flush=True)
-    self.lines.append(line)
-
-  def eta(self, done: int, total: int) -> str:
-    """'elapsed 12s, ETA 30s' after `done` of `total` equal steps."""
-    elapsed = time.perf_counter() - self.t0
-    left = elapsed / done * (total - done) if done else float("nan")
-    return f"elapsed {elapsed:.0f}s, ETA {left:.0f}s" if done else f"elapsed {elapsed:.0f}s"
-
-  def save(self):
-    with io_lib.atomic_write(self.path, "w") as f:
-      f.write("\n".join(self.lines) + "\n")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +133,7 @@ def _timed(timing: dict, name: str):
 
 def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, predict,
           stage, renderer, timing) -> Completion:
-  log, timed = _Log(stage.file("log.txt")), functools.partial(_timed, timing)
+  log, timed = ProgressLog(stage.file("log.txt")), functools.partial(_timed, timing)
   for name in ("caption", "predict", "render", "inpaint", "merge", "optimise", "outputs"):
     timing.setdefault(name, 0.0)
   with timed("caption"):

@@ -238,14 +238,25 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 # --- writing --------------------------------------------------------------------------
 
 
+def _umask() -> int:
+  mask = os.umask(0)  # the umask can only be read by setting it
+  os.umask(mask)
+  return mask
+
+
+_UMASK = _umask()
+
+
 @contextlib.contextmanager
 def atomic_write(path: str, mode: str = "wb"):
   """Yields a temp file next to `path` (its folder created); renames it over `path`
-  only on success."""
+  only on success. The file gets the permissions of a plain `open` (0666 less the
+  umask), not mkstemp's private 0600."""
   directory = os.path.dirname(os.path.abspath(path))
   os.makedirs(directory, exist_ok=True)
   fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
   try:
+    os.fchmod(fd, 0o666 & ~_UMASK)
     with os.fdopen(fd, mode) as f:
       yield f
     os.replace(tmp, path)

@@ -41,6 +41,7 @@ from fd_jax.completion.renderer import Renderer
 from fd_jax.data import inputs, replica
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
+from fd_jax.progress import ProgressLog
 from fd_jax.evaluation import metrics
 from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
@@ -403,11 +404,7 @@ def run(config, workdir: str) -> dict | None:
   captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
   needs_captions = any(c.backend == "mapping" and not c.mapping_file for c in captioning)
   check_dataset(root, mine, angles, captions=needs_captions)
-  log_lines = []
-
-  def log(msg):
-    print(msg, flush=True)
-    log_lines.append(msg)
+  log = ProgressLog(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"))
 
   extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
   io_lib.check_writable_folder(workdir)
@@ -419,11 +416,11 @@ def run(config, workdir: str) -> dict | None:
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
   evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip, log=log)
-  for s in mine:
+  for k, s in enumerate(mine, start=1):
     for m in methods:
       evaluator.run(config.pipeline, m, s, seed=int(config.seed))
-  with open(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"), "a", encoding="utf-8") as f:
-    f.write("\n".join(log_lines) + "\n")
+    log(f"scene {s} done ({k}/{len(mine)}; {log.eta(k, len(mine))})")
+  log.save("a")
   if num > 1:
     log(f"shard {index}/{num} done; when every shard is, run: python experiments/"
         f"merge_results.py --workdir {workdir} --config <the same config>")
