@@ -1,19 +1,33 @@
 """Rasterizer benchmark: median forward and forward+backward times after compilation.
 
-Usage:  python benchmarks/rasterize_bench.py [--repeats 7] [--scenes 2k_128,...] [--markdown]
+Usage:  python benchmarks/rasterize_bench.py [--repeats 7] [--scenes 2k_128,...] [--json]
+                                            [--out results.json]
 
 Scenes (issue #2): random Gaussians with z ~ U[2, 6], x, y ~ U[-0.6 z, 0.6 z], scales
 log-uniform in [0.02, 0.15], quats ~ N(0, 1), opacity sigmoid(N(0, 1)), SH degree 3
 with coefficients 0.3 N(0, 1); fx = fy = 1.2 W, cx = W / 2, cy = H / 2; viewmat the
 identity rotation with translation (0.1, -0.05, 0.2). The `rgbd_320x576` scene is one
 Gaussian per pixel unprojected from an RGB-D image of the embedded synthetic room,
-the shape the pipeline renders at its working size.
+the shape the pipeline renders at its working size; `rgbd_680x1200` is the same at
+Replica's full 1200x680 (816,000 Gaussians).
+
+Besides wall times (medians after compilation) each row has: the compositing pieces
+timed on their own (`composite_fwd_ms`, `composite_bwd_ms`), ns per evaluated
+(pixel, Gaussian slot) pair of each (the lock-step loop evaluates every pixel of every
+tile for each slot up to the longest tile list; an upper bound where every pixel
+saturates earlier, as in 100k_256), the implied GFLOP/s (FLOPS_PER_PAIR_*) and its
+fraction of the matmul peak, XLA's memory for the jitted
+forward+backward (arguments + outputs + temporaries, from `memory_analysis`) and the
+process's peak RSS so far. The first line is the machine's measured float32 peak:
+a 2048^3 matmul (the peak the fractions refer to) and a fused elementwise FMA chain
+(what a memory-light elementwise loop reaches under XLA:CPU).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import statistics
@@ -25,6 +39,7 @@ import numpy as np
 
 import fd_jax
 from fd_jax.render import rasterizer as rast
+from fd_jax.render import sh as sh_lib
 
 SCENES = {
     "2k_128": (2_000, 128, 128),
@@ -32,7 +47,14 @@ SCENES = {
     "10k_256": (10_000, 256, 256),
     "100k_256": (100_000, 256, 256),
     "rgbd_320x576": (None, 576, 320),
+    "rgbd_680x1200": (None, 1200, 680),
 }
+# Floating-point operations per evaluated (pixel, slot) pair, counted from the loop
+# bodies (exp as one): forward ~ offsets 2, quadratic form 7, exp and opacity 2,
+# tests 3, blend 5, rgb+z accumulation 8; the backward replays that and adds the
+# gradient terms (~20) and its share of the two contractions (~20).
+FLOPS_PER_PAIR_FWD = 27
+FLOPS_PER_PAIR_BWD = 67
 
 
 def random_scene(n: int, width: int, height: int, seed: int = 0):
@@ -68,13 +90,13 @@ def rgbd_scene(width: int, height: int):
   footprint = (depth.reshape(-1) / fx)[:, None]
   scales = np.concatenate([footprint, footprint, 0.1 * footprint], -1) * 0.7
   rot_c2w = vm[:3, :3].T
-  quat = np.asarray(fd_jax.render.gaussians.rotmat_to_quat(jnp.asarray(rot_c2w)))
+  quat = np.asarray(fd_jax.gaussians.rotmat_to_quat(jnp.asarray(rot_c2w)))
   quats = np.tile(quat, (n, 1))
   opacities = np.full((n,), 0.95)
   sh = np.zeros((n, 16, 3))
-  sh[:, 0] = (rgb.reshape(-1, 3) - 0.5) / fd_jax.render.gaussians.SH_C0
+  sh[:, 0] = (rgb.reshape(-1, 3) - 0.5) / fd_jax.gaussians.SH_C0
   # Look from the first yaw step of the schedule, as the pipeline does.
-  view = np.asarray(fd_jax.render.camera.rotate_yaw(cam, 10.0).viewmat)
+  view = np.asarray(fd_jax.camera.rotate_yaw(cam, 10.0).viewmat)
   K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
   return [np.asarray(a, np.float32) for a in (means, quats, scales, opacities, sh, view, K)]
 
@@ -88,12 +110,62 @@ def _median_ms(fn, repeats):
   return statistics.median(times)
 
 
-def bench_scene(name: str, repeats: int, tile_size: int):
+def measure_peak(repeats: int = 5):
+  """float32 GFLOP/s of a 2048^3 matmul and of a fused elementwise FMA chain."""
+  a = jnp.asarray(np.random.default_rng(0).normal(size=(2048, 2048)), jnp.float32)
+  mm = jax.jit(lambda a: a @ a)
+  jax.block_until_ready(mm(a))
+  matmul = 2 * 2048**3 / (_median_ms(lambda: mm(a), repeats) * 1e6)
+  x = jnp.linspace(0.0, 1.0, 1 << 20, dtype=jnp.float32)
+  chain = 256
+
+  def fma(x):  # XLA fuses the chain into one loop over x; 2 flops per step.
+    y = x
+    for i in range(chain):
+      y = y * 0.999 + (1e-3 * (i % 7))
+    return y
+
+  f = jax.jit(fma)
+  jax.block_until_ready(f(x))
+  elementwise = 2 * chain * x.size / (_median_ms(lambda: f(x), repeats) * 1e6)
+  return dict(matmul_gflops=round(matmul, 1), fma_gflops=round(elementwise, 1))
+
+
+def _pieces(args, width, height, tile_size, cap, repeats):
+  """Times the compositing forward and backward on their own (same inputs)."""
+  means, quats, scales, opacities, sh, viewmat, K = args
+  proj = rast.project(means, quats, scales, opacities, viewmat, K, width=width,
+                      height=height)
+  ntx, nty = rast._tile_grid(width, height, tile_size)  # pylint: disable=protected-access
+  gauss_idx, loads, *_ = jax.jit(lambda p: rast._bin(  # pylint: disable=protected-access
+      p, width, height, tile_size, cap.max_intersections,
+      rast._round_up(cap.tile_capacity, rast.UNROLL)))(proj)  # pylint: disable=protected-access
+  rgb = sh_lib.sh_to_color(3, sh, means)
+  table = jnp.concatenate([proj.mean2d, proj.conic, opacities[:, None], rgb,
+                           proj.depth[:, None]], -1)
+  attrs = jnp.concatenate([table, jnp.zeros((1, rast.NUM_ATTRS))], 0)[gauss_idx]
+  pix = rast._pixel_grid(ntx, nty, tile_size, jnp.float32)  # pylint: disable=protected-access
+  fwd = jax.jit(rast._forward_loop)  # pylint: disable=protected-access
+  out = jax.block_until_ready(fwd(attrs, pix, loads))
+  cot = tuple(jnp.ones_like(o) for o in out)
+  bwd = jax.jit(rast._composite_bwd)  # pylint: disable=protected-access
+  jax.block_until_ready(bwd((attrs, pix, loads, out), cot))
+  steps = rast._round_up(int(jnp.max(loads)), rast.UNROLL)  # pylint: disable=protected-access
+  pairs = steps * ntx * nty * tile_size * tile_size
+  fwd_ms = _median_ms(lambda: fwd(attrs, pix, loads), repeats)
+  bwd_ms = _median_ms(lambda: bwd((attrs, pix, loads, out), cot), repeats)
+  return fwd_ms, bwd_ms, pairs
+
+
+def bench_scene(name: str, repeats: int, tile_size: int, peak=None):
   n, width, height = SCENES[name]
   args = rgbd_scene(width, height) if n is None else random_scene(n, width, height)
   means, quats, scales, opacities, sh, viewmat, K = (jnp.asarray(a) for a in args)
   cap = rast.plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
                            height=height, tile_size=tile_size, margin=1.1)
+  plan_ms = _median_ms(lambda: rast.plan_capacity(
+      means, quats, scales, opacities, viewmat, K, width=width, height=height,
+      tile_size=tile_size, margin=1.1), repeats)
   kw = dict(width=width, height=height, sh_degree=3, tile_size=tile_size,
             tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections)
 
@@ -111,16 +183,35 @@ def bench_scene(name: str, repeats: int, tile_size: int):
   out = jax.block_until_ready(fwd(*params))
   compile_fwd = time.perf_counter() - t0
   t0 = time.perf_counter()
-  jax.block_until_ready(grad(params))
+  compiled_grad = grad.lower(params).compile()
+  jax.block_until_ready(compiled_grad(params))
   compile_grad = time.perf_counter() - t0
+  mem = compiled_grad.memory_analysis()
+  xla_mb = None if mem is None else round(
+      (mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes)
+      / 2**20)
   fwd_ms = _median_ms(lambda: fwd(*params), repeats)
   grad_ms = _median_ms(lambda: grad(params), repeats)
+  cfwd_ms, cbwd_ms, pairs = _pieces((means, quats, scales, opacities, sh, viewmat, K),
+                                    width, height, tile_size, cap, repeats)
   peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-  return dict(scene=name, gaussians=int(means.shape[0]), width=width, height=height,
-              forward_ms=round(fwd_ms, 1), forward_backward_ms=round(grad_ms, 1),
-              compile_s=round(compile_fwd + compile_grad, 2),
-              intersections=int(out.num_intersections), max_tile_load=int(out.max_tile_load),
-              overflow=int(out.overflow), peak_rss_mb=round(peak_mb))
+  row = dict(scene=name, gaussians=int(means.shape[0]), width=width, height=height,
+             forward_ms=round(fwd_ms, 1), forward_backward_ms=round(grad_ms, 1),
+             composite_fwd_ms=round(cfwd_ms, 1), composite_bwd_ms=round(cbwd_ms, 1),
+             plan_capacity_ms=round(plan_ms, 1),
+             compile_s=round(compile_fwd + compile_grad, 2),
+             intersections=int(out.num_intersections), max_tile_load=int(out.max_tile_load),
+             overflow=int(out.overflow), evaluated_pairs=pairs,
+             ns_per_pair_fwd=round(cfwd_ms * 1e6 / pairs, 3),
+             ns_per_pair_bwd=round(cbwd_ms * 1e6 / pairs, 3),
+             xla_fwd_bwd_mb=xla_mb, peak_rss_mb=round(peak_mb))
+  if peak:
+    for key, ms, flops in (("fwd", cfwd_ms, FLOPS_PER_PAIR_FWD),
+                           ("bwd", cbwd_ms, FLOPS_PER_PAIR_BWD)):
+      gflops = pairs * flops / (ms * 1e6)
+      row[f"composite_{key}_gflops"] = round(gflops, 1)
+      row[f"composite_{key}_of_peak"] = round(gflops / peak["matmul_gflops"], 3)
+  return row
 
 
 def main():
@@ -129,13 +220,24 @@ def main():
   parser.add_argument("--repeats", type=int, default=7)
   parser.add_argument("--tile-size", type=int, default=rast.DEFAULT_TILE_SIZE)
   parser.add_argument("--json", action="store_true")
+  parser.add_argument("--out", default="", help="also write every row to this JSON file")
   args = parser.parse_args()
-  print(f"# jax {jax.__version__} on {jax.devices()[0].platform}, {platform.processor() or platform.machine()}, "
-        f"tile {args.tile_size}, median of {args.repeats}")
+  device = jax.devices()[0]
+  load = os.getloadavg()[0] if hasattr(os, "getloadavg") else -1.0
+  peak = measure_peak()
+  header = dict(jax=jax.__version__, platform=device.platform, device=device.device_kind,
+                cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
+                tile=args.tile_size, repeats=args.repeats, load_average=round(load, 2), **peak)
+  print("# " + "  ".join(f"{k}={v}" for k, v in header.items()), flush=True)
+  rows = []
   for name in args.scenes.split(","):
-    row = bench_scene(name, args.repeats, args.tile_size)
+    row = bench_scene(name, args.repeats, args.tile_size, peak)
+    rows.append(row)
     print(json.dumps(row) if args.json else
           "  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+  if args.out:
+    with open(args.out, "w", encoding="utf-8") as f:
+      json.dump(dict(header, rows=rows), f, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Fuzz tests (seeded numpy randomness): the rasterizer and the stages on degenerate
 scenes, and the image / depth loaders on random and damaged bytes.
 
-Rasterizer cases that fail today are xfail(strict=True) with the minimal case in the
-reason, so they flip when fd_jax/render/rasterizer.py is fixed.
+Non-finite Gaussians are culled with zero gradients, an empty scene renders the
+background.
 """
 
 import jax
@@ -127,28 +127,17 @@ def test_rasterizer_culls_non_finite_gaussians_without_touching_the_others(name,
   np.testing.assert_allclose(np.asarray(out.rgb), np.asarray(_render(clean).rgb), atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "rasterizer: a culled Gaussian with a NaN/inf mean or scale gets a NaN gradient "
-    "(minimal: 8 Gaussians at z 2..4, means[2] = nan, grad of sum(rgb+depth+alpha) wrt "
-    "means/scales is NaN in row 2); an Adam step would keep it NaN forever"))
 @pytest.mark.parametrize("name", ["nan_means", "inf_scales"])
 def test_rasterizer_culled_non_finite_gaussians_get_zero_gradient(name):
   p = _degenerate(name)
   _assert_finite(_render(p), _grads(p))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "rasterizer: a NaN colour of one visible Gaussian makes its pixels NaN and every "
-    "gradient NaN (minimal: 8 Gaussians, colors[1] = nan)"))
 def test_rasterizer_nan_colour_does_not_poison_the_image():
   p = _degenerate("nan_colors")
   _assert_finite(_render(p), _grads(p))
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "rasterizer: an empty scene (N = 0) crashes in binning: TypeError 'sub got "
-    "incompatible shapes for broadcasting: (1024,), (0,)' (minimal: rasterize of [0, 3] "
-    "means, tile_capacity=64, max_intersections=1024, 32x32)"))
 def test_rasterizer_empty_scene_renders_the_background():
   p = _degenerate("empty")
   out = _rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"],

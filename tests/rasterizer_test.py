@@ -95,20 +95,42 @@ def run_reference(s, width, height, **kw):
                                  **kw)
 
 
+# A float32 alpha that lands exactly on the 1/255 skip threshold (or T on 1e-4) can
+# round to the other side than in the float64 reference and flip one contribution
+# on one pixel; gsplat against a float64 all-pairs renderer shows the same. These
+# scenes have none today: at most this many isolated pixels may differ, every other
+# pixel must be within the tolerance.
+MAX_FLIPPED_PIXELS = 2
+
+
+def _assert_close_but_flips(actual, expected, atol, rtol, name):
+  bad = ~np.isclose(np.asarray(actual), expected, atol=atol, rtol=rtol)
+  if bad.ndim == 3:
+    bad = bad.any(-1)
+  assert bad.sum() <= MAX_FLIPPED_PIXELS, (
+      f"{name}: {bad.sum()} pixels off the reference by more than {atol}; worst "
+      f"{np.max(np.abs(np.asarray(actual) - expected)):.3g}")
+
+
 def assert_matches_reference(out, expected, tol=1e-5):
-  np.testing.assert_allclose(np.asarray(out.rgb), expected["rgb"], atol=tol, rtol=0)
-  np.testing.assert_allclose(np.asarray(out.alpha), expected["alpha"], atol=tol, rtol=0)
+  _assert_close_but_flips(out.rgb, expected["rgb"], tol, 0, "rgb")
+  _assert_close_but_flips(out.alpha, expected["alpha"], tol, 0, "alpha")
   # Depth is in metres (2..6 here): compare relatively.
-  np.testing.assert_allclose(np.asarray(out.depth), expected["depth"], atol=tol, rtol=2e-5)
+  _assert_close_but_flips(out.depth, expected["depth"], tol, 2e-5, "depth")
   assert int(out.overflow) == 0
+
+
+# Each parametrisation compiles its own shapes (~10 s on 2 cores): one stays in the
+# fast suite, the rest are marked slow (still run by `make test`).
+slow = pytest.mark.slow
 
 
 @pytest.mark.parametrize("seed,n,width,height,sh_degree,tile_size", [
     (0, 80, 32, 32, None, 8),
-    (1, 150, 37, 29, None, 8),  # not a multiple of the tile size
-    (2, 200, 45, 23, 3, 16),
-    (3, 120, 50, 31, 1, 4),
-    (4, 60, 17, 40, 0, 8),
+    pytest.param(1, 150, 37, 29, None, 8, marks=slow),  # not a multiple of the tile size
+    pytest.param(2, 200, 45, 23, 3, 16, marks=slow),
+    pytest.param(3, 120, 50, 31, 1, 4, marks=slow),
+    pytest.param(4, 60, 17, 40, 0, 8, marks=slow),
 ])
 def test_matches_all_pairs_reference(seed, n, width, height, sh_degree, tile_size):
   s = random_scene(seed, n, width, height, sh_degree=sh_degree)
@@ -119,7 +141,7 @@ def test_matches_all_pairs_reference(seed, n, width, height, sh_degree, tile_siz
   assert_matches_reference(out, run_reference(s, width, height, **kw))
 
 
-@pytest.mark.parametrize("width,height", [(40, 30), (33, 47)])
+@pytest.mark.parametrize("width,height", [(40, 30), pytest.param(33, 47, marks=slow)])
 def test_edge_cases_match_reference(width, height):
   s = edge_case_scene(width, height)
   out = run_fast(s, width, height, background=BG)
@@ -208,7 +230,7 @@ def test_vmap_over_cameras():
   args = [np.asarray(s[k], np.float32) for k in
           ("means", "quats", "scales", "opacities", "colors")]
   kw = dict(width=20, height=16, tile_capacity=64, max_intersections=2048)
-  views = np.stack([s["viewmat"], fd_jax.render.camera.yaw_matrix(5.0) @ s["viewmat"]]).astype(np.float32)
+  views = np.stack([s["viewmat"], fd_jax.camera.yaw_matrix(5.0) @ s["viewmat"]]).astype(np.float32)
   K = np.asarray(s["K"], np.float32)
   batched = jax.jit(jax.vmap(lambda v: rast.rasterize(*args, v, K, **kw).rgb))(views)
   for i in range(2):
@@ -228,13 +250,14 @@ def tiny_smooth_scene(sh_degree=None):
   opacities = rng.uniform(0.3, 0.6, n)
   colors = (rng.uniform(0.2, 0.8, (n, 3)) if sh_degree is None else
             0.3 * rng.normal(size=(n, (sh_degree + 1) ** 2, 3)))
-  viewmat = np.array(fd_jax.render.camera.yaw_matrix(3.0), np.float64)
+  viewmat = np.array(fd_jax.camera.yaw_matrix(3.0), np.float64)
   viewmat[:3, 3] = (0.05, -0.02, 0.1)
   K = np.array([[12.0, 0, 5.2], [0, 12.0, 3.9], [0, 0, 1]])
   return [means, quats, scales, opacities, colors], viewmat, K, width, height
 
 
-@pytest.mark.parametrize("sh_degree", [None, 1, 3])
+@pytest.mark.parametrize("sh_degree", [pytest.param(None, marks=slow), 1,
+                                       pytest.param(3, marks=slow)])
 def test_gradients_match_finite_differences(sh_degree):
   params, viewmat, K, width, height = tiny_smooth_scene(sh_degree)
   rng = np.random.default_rng(0)
@@ -304,7 +327,7 @@ def test_render_scene_ignores_invalid_slots_and_does_not_retrace():
   s = random_scene(6, 40, 24, 16)
   scene = gs.make_scene(means=s["means"], quats=s["quats"], scales=s["scales"],
                         opacities=s["opacities"], colors=s["colors"])
-  cam = fd_jax.render.camera.make_camera(fx=s["K"][0, 0], fy=s["K"][1, 1], cx=s["K"][0, 2],
+  cam = fd_jax.camera.make_camera(fx=s["K"][0, 0], fy=s["K"][1, 1], cx=s["K"][0, 2],
                                   cy=s["K"][1, 2], width=24, height=16, viewmat=s["viewmat"])
   traces = []
 
@@ -326,8 +349,12 @@ def test_render_scene_ignores_invalid_slots_and_does_not_retrace():
 
 
 def dataclass_replace_valid(scene, valid):
+  return dataclass_replace(scene, valid=jnp.asarray(valid))
+
+
+def dataclass_replace(scene, **fields):
   import dataclasses  # pylint: disable=import-outside-toplevel
-  return dataclasses.replace(scene, valid=jnp.asarray(valid))
+  return dataclasses.replace(scene, **fields)
 
 
 def test_projection_matches_reference():
@@ -351,3 +378,84 @@ def test_bad_shapes_are_clear_errors():
   args[2] = args[2][:, :2]
   with pytest.raises(ValueError, match="scales"):
     rast.rasterize(*args, width=8, height=8)
+
+
+def test_eager_autodiff_plans_capacity_and_matches_finite_differences():
+  """grad / value_and_grad / vjp of an eager function without capacities plan them
+  from the primal values; the gradients match finite differences (float64)."""
+  params, viewmat, K, width, height = tiny_smooth_scene(sh_degree=1)
+  rng = np.random.default_rng(1)
+  w_rgb, w_depth = rng.normal(size=(height, width, 3)), rng.normal(size=(height, width))
+  with jax.enable_x64(True):
+    kw = dict(width=width, height=height, sh_degree=1, background=BG, tile_size=4)
+
+    def loss(means, quats, scales, opacities, colors):
+      out = rast.rasterize(means, quats, scales, opacities, colors, viewmat, K, **kw)
+      return jnp.sum(out.rgb * w_rgb) + jnp.sum(out.depth * w_depth) + jnp.sum(out.alpha)
+
+    args = [jnp.asarray(p, jnp.float64) for p in params]
+    # check_grads differentiates `loss` eagerly with jax.vjp.
+    jtu.check_grads(loss, args, order=1, modes=["rev"], atol=1e-5, rtol=1e-5, eps=1e-6)
+    grads = jax.grad(loss, argnums=(0, 2, 4))(*args)
+    value, grads_vg = jax.value_and_grad(loss, argnums=(0, 2, 4))(*args)
+    _, pullback = jax.vjp(loss, *args)
+    grads_vjp = pullback(jnp.ones((), jnp.float64))
+    np.testing.assert_allclose(float(value), float(loss(*args)), rtol=1e-12)
+    for a, b, c in zip(grads, grads_vg, (grads_vjp[0], grads_vjp[2], grads_vjp[4])):
+      np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+      np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-12)
+    # render() takes the same path.
+    scene = gs.make_scene(means=params[0], quats=params[1], scales=params[2],
+                          opacities=params[3], colors=params[4][:, 0] * gs.SH_C0 + 0.5)
+    cam = fd_jax.camera.make_camera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
+                                    width=width, height=height, viewmat=viewmat)
+    g_means = jax.grad(lambda m: jnp.sum(fd_jax.render(
+        dataclass_replace(scene, means=m), cam, tile_size=4).rgb))(scene.means)
+    assert np.all(np.isfinite(np.asarray(g_means))) and float(jnp.max(jnp.abs(g_means))) > 0
+
+
+def test_autodiff_under_jit_without_capacities_is_a_clear_error():
+  params, viewmat, K, width, height = tiny_smooth_scene()
+  args = [jnp.asarray(p, jnp.float32) for p in params]
+  loss = lambda m: jnp.sum(rast.rasterize(m, *args[1:], viewmat, K, width=width,
+                                          height=height).rgb)
+  with pytest.raises(ValueError, match="plan_capacity"):
+    jax.jit(jax.grad(loss))(args[0])
+
+
+def test_float32_gradients_match_float64():
+  """The backward's per-tile pixel sums are moment expansions about the tile centre;
+  in float32 they must stay as accurate as direct sums, also for Gaussians whose
+  centre is far from the tiles they cover."""
+  s = edge_case_scene(24, 20)
+  kw = dict(width=24, height=20, background=BG, tile_capacity=128, max_intersections=4096)
+
+  def grads(dtype):
+    args = [jnp.asarray(s[k], dtype) for k in
+            ("means", "quats", "scales", "opacities", "colors")]
+    view, K = jnp.asarray(s["viewmat"], dtype), jnp.asarray(s["K"], dtype)
+
+    def loss(*p):
+      out = rast.rasterize(*p, view, K, **kw)
+      return jnp.sum(out.rgb) + jnp.sum(out.alpha) + 0.1 * jnp.sum(out.depth)
+
+    return jax.jit(jax.grad(loss, argnums=tuple(range(5))))(*args)
+
+  g32 = grads(jnp.float32)
+  with jax.enable_x64(True):
+    g64 = grads(jnp.float64)
+  for a, b in zip(g32, g64):
+    b = np.asarray(b)
+    np.testing.assert_allclose(np.asarray(a), b, atol=2e-3 * np.max(np.abs(b)), rtol=1e-2)
+
+
+
+def test_plan_capacity_matches_the_rasterizer_counts():
+  s = random_scene(9, 300, 48, 40, scale_range=(0.05, 0.4))
+  args = [np.asarray(s[k], np.float32) for k in
+          ("means", "quats", "scales", "opacities", "viewmat", "K")]
+  cap = rast.plan_capacity(*args, width=48, height=40, margin=1.0)
+  out = run_fast(s, 48, 40, tile_capacity=cap.tile_capacity,
+                 max_intersections=cap.max_intersections)
+  assert cap.max_intersections == rast._round_up(int(out.num_intersections) + 1, 4096)
+  assert cap.tile_capacity == rast._round_up(int(out.max_tile_load) + 1, 32)

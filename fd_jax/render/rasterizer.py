@@ -13,6 +13,8 @@ Pipeline (all static shapes, one compile per shape and capacity):
   1. `project`: EWA splatting, Sigma2d = J W Sigma W^T J^T + eps2d I with the 1.3x FOV
      clamp of tx/z, ty/z; conic = Sigma2d^-1; culled when z < near, z > far,
      det <= 0 or the box that holds every pixel with alpha >= 1/255 is off screen.
+     A Gaussian with any non-finite parameter (or colour) is culled too, with zero
+     gradients; an empty scene renders the background.
      The box is opacity-aware: alpha = o exp(-q) >= 1/255 needs q <= log(255 o), so
      its half extent is sqrt(2 log(255 o) Sigma2d_xx) (at most the 3.33-sigma box).
   2. `bin_gaussians`: one intersection per (Gaussian, touched tile), at most
@@ -36,11 +38,17 @@ max_tile_load (int32, longest tile list needed) for capacity planning.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+try:
+  from jax.extend.core import concrete_or_error as _concrete_or_error
+except ImportError:  # older jax
+  _concrete_or_error = jax.core.concrete_or_error
 
 from fd_jax.render import gaussians as gs
 from fd_jax.render import sh as sh_lib
@@ -369,25 +377,46 @@ def _composite_bwd(res, cotangents):
 _composite.defvjp(_composite_fwd, _composite_bwd)
 
 
-def _is_traced(*xs) -> bool:
-  return any(isinstance(x, jax.core.Tracer) for x in xs)
+def _concrete(x):
+  """The concrete value of `x`: itself, or the primal of an eager autodiff tracer
+  (jax.grad / vjp / jvp outside jit); None when abstract (inside jit, vmap, ...)."""
+  if not isinstance(x, jax.core.Tracer):
+    return x
+  try:
+    return _concrete_or_error(None, x)
+  except jax.errors.ConcretizationTypeError:
+    return None
 
 
 def _round_up(x: int, multiple: int) -> int:
   return max(multiple, -(-int(x) // multiple) * multiple)
 
 
+@functools.lru_cache(maxsize=64)
+def _jitted_counts(width, height, tile_size, near, far, eps2d):
+  def counts(means, quats, scales, opacities, viewmat, K):
+    proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
+                   near=near, far=far, eps2d=eps2d)
+    return _count_stats(proj, width, height, tile_size)
+  return jax.jit(counts)
+
+
 def plan_capacity(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
                   tile_size: int = DEFAULT_TILE_SIZE, near: float = 0.01, far: float = 1e10,
                   eps2d: float = 0.3, margin: float = 1.0) -> Capacity:
-  """Host-side capacities that hold this scene (times `margin`), rounded to buckets.
+  """Capacities that hold this scene (times `margin`), rounded to buckets.
 
-  Rounding (intersections to multiples of 4096, tile capacity to multiples of 32)
-  lets scenes of similar size share one compiled rasterizer.
+  The counting (projection, per-tile loads) is one jitted call, compiled once per
+  image size and settings; only the two totals come back to the host. Inputs must be
+  concrete (outside jit). Rounding (intersections to multiples of 4096, tile capacity
+  to multiples of 32) lets scenes of similar size share one compiled rasterizer.
   """
-  proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
-                 near=near, far=far, eps2d=eps2d)
-  total, load = _count_stats(proj, width, height, tile_size)
+  args = [jnp.asarray(v) for v in (means, quats, scales, opacities, viewmat, K)]
+  dtype = args[0].dtype if jnp.issubdtype(args[0].dtype, jnp.floating) else jnp.float32
+  args = [a.astype(dtype) for a in args]
+  counts = _jitted_counts(int(width), int(height), int(tile_size), float(near), float(far),
+                          float(eps2d))
+  total, load = jax.device_get(counts(*args))
   return Capacity(_round_up(int(total) * margin + 1, 4096),
                   _round_up(int(load) * margin + 1, 32))
 
@@ -423,12 +452,31 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
   if sh_degree is None:
     if colors.shape != (n, 3):
       raise ValueError(f"colors must be [N, 3] when sh_degree is None, got {colors.shape}")
+  if n == 0:  # nothing to draw: the background, zero alpha and depth
+    bg = jnp.zeros(3, dtype) if background is None else jnp.asarray(background, dtype)
+    zero = jnp.zeros((height, width), dtype)
+    return RasterOutput(jnp.broadcast_to(bg, (height, width, 3)), zero, zero,
+                        *(jnp.int32(0) for _ in range(3)))
+  # A Gaussian with any non-finite parameter is culled (opacity 0). Its values are
+  # replaced by finite stand-ins first, so no NaN reaches the image, and none reaches
+  # the gradients either: `where` sends a zero cotangent to the replaced entries.
+  finite = (jnp.isfinite(means).all(-1) & jnp.isfinite(quats).all(-1)
+            & jnp.isfinite(scales).all(-1) & jnp.isfinite(opacities)
+            & jnp.isfinite(colors.reshape(n, -1)).all(-1))
+  means = jnp.where(finite[:, None], means, 0.0)
+  quats = jnp.where(finite[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+  scales = jnp.where(finite[:, None], scales, 1.0)
+  opacities = jnp.where(finite, opacities, 0.0)
+  colors = jnp.where(finite.reshape((n,) + (1,) * (colors.ndim - 1)), colors, 0.0)
   if tile_capacity is None or max_intersections is None:
-    if _is_traced(means, quats, scales, opacities, viewmat, K):
+    # Eager calls, including eager jax.grad / vjp (whose tracers carry concrete
+    # primals), plan from the values; under jit the capacities must be given.
+    concrete = [_concrete(v) for v in (means, quats, scales, opacities, viewmat, K)]
+    if any(v is None for v in concrete):
       raise ValueError("rasterize under jit needs static tile_capacity and max_intersections; "
                        "get them once with fd_jax.plan_capacity(...)")
-    plan = plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
-                         height=height, tile_size=tile_size, near=near, far=far, eps2d=eps2d)
+    plan = plan_capacity(*concrete, width=width, height=height, tile_size=tile_size,
+                         near=near, far=far, eps2d=eps2d)
     tile_capacity = tile_capacity or plan.tile_capacity
     max_intersections = max_intersections or plan.max_intersections
   # Whole unrolled blocks only: round the static capacity up.

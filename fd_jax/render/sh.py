@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["eval_sh", "sh_to_color"]
+__all__ = ["sh_basis", "eval_sh", "sh_to_color"]
 
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
@@ -20,34 +20,37 @@ C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.37317633259
       -0.4570457994644658, 1.445305721320277, -0.5900435899266435)
 
 
+def sh_basis(degree: int, dirs: jax.Array) -> jax.Array:
+  """The real SH basis [N, (degree+1)^2] at the normalised `dirs`.
+
+  A zero direction (a Gaussian at the camera centre) gets a fixed unit direction so the
+  normalisation has finite gradients."""
+  terms = [jnp.full(dirs.shape[:1], C0, dirs.dtype)]
+  if degree > 0:
+    norm2 = jnp.sum(dirs * dirs, axis=-1, keepdims=True)
+    ok = norm2 > 1e-24
+    d = jnp.where(ok, dirs, jnp.array([0.0, 0.0, 1.0], dirs.dtype))
+    x, y, z = jnp.moveaxis(d * jax.lax.rsqrt(jnp.where(ok, norm2, 1.0)), -1, 0)
+    terms += [-C1 * y, C1 * z, -C1 * x]
+    if degree > 1:
+      xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+      terms += [C2[0] * xy, C2[1] * yz, C2[2] * (2.0 * zz - xx - yy), C2[3] * xz,
+                C2[4] * (xx - yy)]
+      if degree > 2:
+        terms += [C3[0] * y * (3.0 * xx - yy), C3[1] * xy * z, C3[2] * y * (4.0 * zz - xx - yy),
+                  C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy), C3[4] * x * (4.0 * zz - xx - yy),
+                  C3[5] * z * (xx - yy), C3[6] * x * (xx - 3.0 * yy)]
+  return jnp.stack(terms, -1)
+
+
 def eval_sh(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
-  """Evaluates SH(dir) per Gaussian, [N, 3]; no +0.5 offset, no clamp."""
+  """Evaluates SH(dir) per Gaussian, [N, 3]; no +0.5 offset, no clamp.
+
+  One broadcast product and sum over the basis, so the coefficients' gradient is a
+  single product (no per-coefficient slices: half the time of a term-by-term sum)."""
   _check_coeffs(degree, sh)
-  result = C0 * sh[:, 0]
-  if degree == 0:
-    return result
-  # A zero direction (Gaussian at the camera centre) gets a fixed unit direction so
-  # the normalisation has finite gradients.
-  norm2 = jnp.sum(dirs * dirs, axis=-1, keepdims=True)
-  ok = norm2 > 1e-24
-  d = jnp.where(ok, dirs, jnp.array([0.0, 0.0, 1.0], dirs.dtype))
-  d = d * jax.lax.rsqrt(jnp.where(ok, norm2, 1.0))
-  x, y, z = d[:, 0:1], d[:, 1:2], d[:, 2:3]
-  result = result - C1 * y * sh[:, 1] + C1 * z * sh[:, 2] - C1 * x * sh[:, 3]
-  if degree == 1:
-    return result
-  xx, yy, zz = x * x, y * y, z * z
-  xy, yz, xz = x * y, y * z, x * z
-  result = (result + C2[0] * xy * sh[:, 4] + C2[1] * yz * sh[:, 5]
-            + C2[2] * (2.0 * zz - xx - yy) * sh[:, 6] + C2[3] * xz * sh[:, 7]
-            + C2[4] * (xx - yy) * sh[:, 8])
-  if degree == 2:
-    return result
-  return (result + C3[0] * y * (3.0 * xx - yy) * sh[:, 9] + C3[1] * xy * z * sh[:, 10]
-          + C3[2] * y * (4.0 * zz - xx - yy) * sh[:, 11]
-          + C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[:, 12]
-          + C3[4] * x * (4.0 * zz - xx - yy) * sh[:, 13] + C3[5] * z * (xx - yy) * sh[:, 14]
-          + C3[6] * x * (xx - 3.0 * yy) * sh[:, 15])
+  k = (degree + 1) ** 2
+  return jnp.sum(sh_basis(degree, dirs)[:, :, None] * sh[:, :k], axis=1)
 
 
 def _check_coeffs(degree: int, sh) -> None:
