@@ -38,8 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import fd_jax
-from fd_jax.render import rasterizer as rast
-from fd_jax.render import sh as sh_lib
+from fd_jax.splatting import rasterizer as rast
+from fd_jax.splatting import sh as sh_lib
 
 SCENES = {
     "2k_128": (2_000, 128, 128),

@@ -27,8 +27,8 @@ from fd_jax.completion import pipeline
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 from fd_jax.evaluation import metrics
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import rasterizer
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import rasterizer
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 F_PX, CX0, CY, DOFFS, BASELINE_M = 994.978, 311.193, 254.877, 31.086, 0.193001

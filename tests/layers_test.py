@@ -19,7 +19,7 @@ LAYERS = (
     # alignment (by the learned-depth backend and the completion loop).
     ("pure", ("fd_jax.evaluation.metrics", "fd_jax.evaluation.distribution_metrics",
               "fd_jax.evaluation.layout", "fd_jax.completion.align")),
-    ("render", ("fd_jax.render",)),  # gaussians, camera, sh, rasterizer, ply
+    ("splatting", ("fd_jax.splatting",)),  # gaussians, camera, sh, rasterizer, ply
     ("data", ("fd_jax.data",)),  # io, inputs, replica, synthetic
     ("backends", ("fd_jax.backends",)),
     ("completion", ("fd_jax.completion",)),
@@ -124,3 +124,11 @@ def test_fresh_interpreter_imports_without_heavy_packages(target):
                        check=False)
   assert out.returncode == 0, out.stderr[-2000:]
   assert out.stdout.strip() == "", f"imported at import time: {out.stdout.strip()}"
+
+
+def test_public_api():
+  import fd_jax  # pylint: disable=g-import-not-at-top
+  for name in ("rasterize", "render", "plan_capacity", "GaussianScene", "Camera", "read_ply",
+               "write_ply", "Capacity", "RasterOutput"):
+    assert name in fd_jax.__all__ and getattr(fd_jax, name) is not None, name
+  assert callable(fd_jax.render)  # the function; the subpackage is fd_jax.splatting

@@ -1,4 +1,4 @@
-"""Tests of fd_jax.render.rasterizer against the all-pairs numpy reference."""
+"""Tests of fd_jax.splatting.rasterizer against the all-pairs numpy reference."""
 
 import functools
 
@@ -10,8 +10,8 @@ import reference_rasterizer as ref
 from jax import test_util as jtu
 
 import fd_jax
-from fd_jax.render import gaussians as gs
-from fd_jax.render import rasterizer as rast
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer as rast
 
 BG = np.array([0.1, 0.2, 0.3])
 
@@ -380,6 +380,7 @@ def test_bad_shapes_are_clear_errors():
     rast.rasterize(*args, width=8, height=8)
 
 
+@pytest.mark.slow  # eager: every primitive of the rasterizer runs (and compiles) on its own
 def test_eager_autodiff_plans_capacity_and_matches_finite_differences():
   """grad / value_and_grad / vjp of an eager function without capacities plan them
   from the primal values; the gradients match finite differences (float64)."""

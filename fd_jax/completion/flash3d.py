@@ -51,8 +51,8 @@ import numpy as np
 
 from fd_jax.completion import predictor as predictor_lib
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
 
 __all__ = [
     "RESNET50_BLOCKS",

@@ -16,8 +16,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
 
 __all__ = ["keep_pixels", "to_world", "merge", "capacity_for"]
 
@@ -47,7 +47,7 @@ def to_world(scene: gs.GaussianScene, camera: camera_lib.Camera) -> gs.GaussianS
   """Moves a camera-space scene to world space: x_w = R^T (x_c - t), q_w = q(R^T) * q_c.
 
   SH band 1 is rotated with the Gaussians: its colour term is C1 v . d with
-  v = (-c, -a, b) for the coefficients (a, b, c) of sh[:, 1:4] (fd_jax.render.sh's basis), so
+  v = (-c, -a, b) for the coefficients (a, b, c) of sh[:, 1:4] (fd_jax.splatting.sh's basis), so
   v_w = R^T v. Bands >= 2 are not rotated (no predictor here emits them).
   """
   rot = camera.viewmat[:3, :3]

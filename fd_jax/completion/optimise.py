@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from fd_jax.render import gaussians as gs
-from fd_jax.render import rasterizer
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
 
 __all__ = ["Frames", "OptimiseSettings", "make_optimiser", "make_optimise_step", "trainable"]
 

@@ -30,9 +30,9 @@ from fd_jax.completion import masking
 from fd_jax.completion import schedule as schedule_lib
 from fd_jax.data import io as io_lib
 from fd_jax.evaluation import metrics
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
-from fd_jax.render import ply
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import ply
 
 __all__ = ["save_scene", "write_start", "write_step", "write_final", "contact_sheet",
            "step_tag"]

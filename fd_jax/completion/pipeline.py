@@ -34,7 +34,7 @@ from fd_jax.data import inputs
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 from fd_jax.progress import ProgressLog
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import gaussians as gs
 
 __all__ = ["validate_config", "run", "complete", "Completion", "Renderer", "make_predictor",
            "initial_scene"]

@@ -19,8 +19,8 @@ from typing import ClassVar, Protocol
 import jax
 import jax.numpy as jnp
 
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
 
 __all__ = ["GaussianPredictor", "GeometricPredictor", "pixel_rays", "unproject"]
 

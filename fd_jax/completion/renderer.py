@@ -13,15 +13,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from fd_jax.completion import optimise
-from fd_jax.render import gaussians as gs
-from fd_jax.render import rasterizer
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
 
 __all__ = ["Renderer"]
 
 
 class Renderer:
   """`renderer(scene, camera)` -> the rasterizer output as numpy (rgb [H, W, 3], alpha
-  [H, W], depth [H, W] expected depth / alpha); see `fd_jax.render.rasterizer`."""
+  [H, W], depth [H, W] expected depth / alpha); see `fd_jax.splatting.rasterizer`."""
 
   def __init__(self, config):
     self.tile_size = int(config.render.tile_size)

@@ -15,7 +15,7 @@
   OpenCV's bicubic warp), the exact reference wherever I0 saw the scene.
 
   Shapes: images [H, W, 3] float32; depths [H, W] camera z in metres; cameras are
-  `fd_jax.render.camera.Camera` (world-to-camera viewmats, pixel centres at +0.5). Source
+  `fd_jax.splatting.camera.Camera` (world-to-camera viewmats, pixel centres at +0.5). Source
   and target may have different sizes and intrinsics.
 """
 
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fd_jax.completion import predictor
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["backward_warp", "rotation_homography", "warp_rotation"]
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["Pose", "PRESETS", "poses_from_config", "evaluation_poses"]
 

@@ -36,9 +36,9 @@ from fd_jax.completion import optimise
 from fd_jax.completion import predictor as predictor_lib
 from fd_jax.completion import reproject
 from fd_jax.completion.renderer import Renderer
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
-from fd_jax.render import rasterizer
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
 
 __all__ = ["Stream", "stream_key", "host_seed", "Frame", "RunState", "Observation",
            "CompletedView", "PREDICTORS", "make_predictor", "initial_scene", "start",

@@ -23,7 +23,7 @@ import numpy as np
 from fd_jax.data import io as io_lib
 from fd_jax.data import replica, synthetic
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth",
            "check_image_size", "check_working_size", "check_aspect_change", "MIN_SIDE_PX",

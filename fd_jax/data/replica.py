@@ -21,7 +21,7 @@ import os
 import numpy as np
 
 from fd_jax.data import io as io_lib
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
            "require_scenes",

@@ -45,7 +45,7 @@ from fd_jax.progress import ProgressLog
 from fd_jax.evaluation import metrics
 from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["KINDS", "Method", "method_from_config", "methods_from_config", "apply_overrides",
            "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",

@@ -21,7 +21,7 @@ import os
 import numpy as np
 
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["Frame", "Run", "load_run", "IMAGE_KINDS"]
 

@@ -20,7 +20,7 @@ import threading
 import numpy as np
 
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 from fd_jax.viewer import run as run_lib
 from fd_jax.viewer import splats
 

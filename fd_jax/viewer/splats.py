@@ -16,7 +16,7 @@ import os
 import numpy as np
 
 from fd_jax.errors import UserError
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import gaussians as gs
 
 __all__ = ["to_viser", "load_npz", "SCENE_KEYS"]
 

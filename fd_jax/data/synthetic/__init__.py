@@ -4,13 +4,13 @@ The scene is independent of any splatting code: a closed box room with axis-alig
 furniture, rendered by exact ray / box intersection with procedural textures and
 analytic Lambertian lighting, so an image and its exact depth exist for any pose.
 
-Units and conventions (shared with `fd_jax.render.camera`):
+Units and conventions (shared with `fd_jax.splatting.camera`):
   * World coordinates in metres with OpenCV-like axes: x right, y DOWN, z forward. The
     floor is the plane y = 0, the ceiling y = -room height, the front wall z = 0 (behind
     the default camera) and the back wall z = room depth; side walls at x = -+width / 2.
   * Cameras: `viewmat [4,4]` world-to-camera, intrinsics in pixels, pixel (u, v) centred at
     (u + 0.5, v + 0.5). Any object with `fx, fy, cx, cy, viewmat, width, height`
-    (e.g. `fd_jax.render.camera.Camera`) is accepted; fields are read with `np.asarray`.
+    (e.g. `fd_jax.splatting.camera.Camera`) is accepted; fields are read with `np.asarray`.
   * `render_view` returns `rgb [H,W,3] float32` in [0, 1] (sRGB-encoded display values;
     the supersamples are blurred by a Gaussian camera PSF and averaged in LINEAR colour
     before encoding) and

@@ -1,7 +1,7 @@
 """Cameras for the room: the default input view and level cameras aimed by yaw and pitch.
 
 World axes as in `room` (metres, x right, y DOWN, z forward). The cameras are
-`fd_jax.render.camera.Camera`s: `viewmat [4,4]` world-to-camera, intrinsics in pixels,
+`fd_jax.splatting.camera.Camera`s: `viewmat [4,4]` world-to-camera, intrinsics in pixels,
 pixel (u, v) centred at (u + 0.5, v + 0.5); angles in degrees.
 """
 
@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 # Default input view: near the front wall, 2.1 m above the floor, pitched 10 degrees down.
 DEFAULT_CAMERA_POSITION = (0.0, -2.1, 0.5)

@@ -1,7 +1,7 @@
 """Ray casting the room: exact ray / box hits, shading, and the rendered views.
 
 Cameras: any object with `fx, fy, cx, cy, viewmat, width, height` (e.g.
-`fd_jax.render.camera.Camera`), fields read with `np.asarray`; `viewmat [4,4]` is
+`fd_jax.splatting.camera.Camera`), fields read with `np.asarray`; `viewmat [4,4]` is
 world-to-camera, intrinsics in pixels, pixel (u, v) centred at (u + 0.5, v + 0.5).
 Rays have unit camera-z direction, so the hit distance t is the camera depth (metres).
 
@@ -25,7 +25,7 @@ from fd_jax.data.synthetic.materials import MATERIALS
 from fd_jax.data.synthetic.room import NUM_ROOM_FACES, Room
 from fd_jax.data.synthetic.colour import linear_to_srgb
 from fd_jax.data.synthetic.textures import Hits
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 _EPS = 1e-4   # minimum hit distance (metres) of a box, so a ray never hits its own start.
 
@@ -209,7 +209,7 @@ def render_view(room: Room, camera, *, supersample: int = 3, psf_sigma_px: float
 
   Args:
     room: from `make_room`.
-    camera: `fd_jax.render.camera.Camera` (or anything with its fields); must be inside the room.
+    camera: `fd_jax.splatting.camera.Camera` (or anything with its fields); must be inside the room.
     supersample: s >= 1, samples per pixel along each axis.
     psf_sigma_px: standard deviation of the camera PSF in output pixels (>= 0).
 

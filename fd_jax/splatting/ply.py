@@ -39,7 +39,7 @@ from typing import BinaryIO, Union
 
 import numpy as np
 
-from fd_jax.render.gaussians import GaussianScene, make_scene, num_sh_coeffs
+from fd_jax.splatting.gaussians import GaussianScene, make_scene, num_sh_coeffs
 
 __all__ = [
     "write_ply",

@@ -50,8 +50,8 @@ try:
 except ImportError:  # older jax
   _concrete_or_error = jax.core.concrete_or_error
 
-from fd_jax.render import gaussians as gs
-from fd_jax.render import sh as sh_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import sh as sh_lib
 
 __all__ = [
     "RasterOutput",

@@ -1,0 +1,93 @@
+"""Fidelity on real photographs: the completed scene at yaw vs the exact homography warp.
+
+Usage:  python benchmarks/fidelity_bench.py [--photos astronaut,chelsea] [--max-side 0]
+            [--config.x=y ...as key=value pairs after --set]
+
+For each scikit-image photograph (real photographs that ship with the package): the
+default pipeline at the photo's own resolution (or capped to `--max-side`), 70 degree
+horizontal field of view, no depth (a pure-rotation schedule places I0 on a plane, which
+is exact there), OpenCV Telea inpainting. Then the final scene is rendered at yaw 0,
++-10, +-20, +-30 and compared, on the pixels I0 covers (eroded 3 px), with
+`cv2.warpPerspective(I0, K R K^-1)` (bicubic; I0 itself at yaw 0). Prints one row per
+photo: size, wall time, PSNR per angle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import cv2
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from configs import default  # pylint: disable=wrong-import-position
+from fd_jax.completion import pipeline, reproject  # pylint: disable=wrong-import-position
+from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
+from fd_jax.data import io as io_lib  # pylint: disable=wrong-import-position
+from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
+
+PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle")
+ANGLES = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+
+
+def photo(name: str) -> np.ndarray:
+  from skimage import data  # pylint: disable=import-outside-toplevel
+  image = data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(data, name)()
+  return np.asarray(image[..., :3], np.float32) / 255.0
+
+
+def fidelity(scene, view, config) -> list[float]:
+  """PSNR (dB) per ANGLES of `scene` against the homography warp of I0 on what I0 saw."""
+  renderer, cam, image = Renderer(config), view.camera, view.image
+  out = []
+  for a in ANGLES:
+    dst = camera_lib.rotate_yaw(cam, a)
+    ref, seen = reproject.warp_rotation(image, cam, dst)
+    if a == 0.0:
+      ref = image
+    seen = cv2.erode(seen.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    err = np.mean((renderer(scene, dst).rgb[seen] - ref[seen]) ** 2)
+    out.append(float(-10.0 * np.log10(err)))
+  return out
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  parser.add_argument("--photos", default=",".join(PHOTOS))
+  parser.add_argument("--max-side", type=int, default=0, help="cap the longer side (0: none)")
+  args = parser.parse_args()
+  names = [p.strip() for p in args.photos.split(",") if p.strip()]
+  unknown = sorted(set(names) - set(PHOTOS))
+  if unknown:
+    parser.error(f"unknown photos {unknown}; choose from {', '.join(PHOTOS)}")
+  print("| photo | size | time s | " + " | ".join(f"{a:+.0f}" for a in ANGLES) + " |")
+  print("| --- | --- | ---: | " + " | ".join("---:" for _ in ANGLES) + " |")
+  with tempfile.TemporaryDirectory() as tmp:
+    for name in names:
+      image = photo(name)
+      h, w = image.shape[:2]
+      if args.max_side and max(h, w) > args.max_side:
+        s = args.max_side / max(h, w)
+        w, h = int(round(w * s)), int(round(h * s))
+      path = os.path.join(tmp, f"{name}.png")
+      io_lib.save_png(path, image)
+      c = default.get_config()
+      c.input.image, c.input.hfov_deg = path, 70.0
+      c.input.width, c.input.height, c.input.crop_multiple = w, h, 1
+      c.output.turntable = False
+      t = time.perf_counter()
+      done = pipeline.complete(c, os.path.join(tmp, f"run_{name}"))
+      seconds = time.perf_counter() - t
+      row = fidelity(done.scene, done.view, c)
+      print(f"| {name} | {w}x{h} | {seconds:.0f} | " + " | ".join(f"{p:.2f}" for p in row)
+            + " |", flush=True)
+
+
+if __name__ == "__main__":
+  main()
