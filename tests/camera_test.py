@@ -1,4 +1,4 @@
-"""Tests for fd_jax.render.camera: construction, poses (yaw, translation) and intrinsics updates."""
+"""Tests for fd_jax.splatting.camera: construction, poses (yaw, translation) and intrinsics updates."""
 
 import math
 
@@ -9,7 +9,7 @@ import pytest
 import reference_rasterizer as ref
 from scipy.spatial.transform import Rotation
 
-from fd_jax.render import camera as cam
+from fd_jax.splatting import camera as cam
 
 W, H = 64, 48
 

@@ -15,7 +15,7 @@ import pytest
 
 from fd_jax.completion import flash3d, flash3d_checkpoint
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 torch = pytest.importorskip("torch", reason="needs the [convert] extra: pip install -e '.[convert]'")
 import flash3d_torch_reference as ref  # pylint: disable=g-import-not-at-top,wrong-import-position

@@ -19,9 +19,9 @@ from configs import default
 from fd_jax.completion import flash3d, flash3d_checkpoint, merge
 from fd_jax.completion import predictor as predictor_lib
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
-from fd_jax.render import sh as sh_lib
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import sh as sh_lib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 H, W, PAD = 40, 72, 4  # -> 48x80 with the border -> 64x96 for the network

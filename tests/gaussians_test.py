@@ -1,4 +1,4 @@
-"""Tests for fd_jax.render.gaussians: scene construction, capacity handling, quaternion maths."""
+"""Tests for fd_jax.splatting.gaussians: scene construction, capacity handling, quaternion maths."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import pytest
 import reference_rasterizer as ref
 from scipy.spatial.transform import Rotation
 
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import gaussians as gs
 
 
 def _wxyz_to_xyzw(q):

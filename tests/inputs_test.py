@@ -14,7 +14,7 @@ from configs import default
 from fd_jax.completion import schedule
 from fd_jax.data import inputs, replica, synthetic
 from fd_jax.errors import UserError
-from fd_jax.render import camera
+from fd_jax.splatting import camera
 
 SUITE_W, SUITE_H = 160, 96
 

@@ -11,8 +11,8 @@ import pytest
 import reference_rasterizer as ref
 
 from fd_jax.completion import optimise
-from fd_jax.render import camera, rasterizer
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import camera, rasterizer
+from fd_jax.splatting import gaussians as gs
 
 W, H = 32, 24
 N_VALID, N_INVALID = 96, 16

@@ -10,8 +10,8 @@ from skimage.metrics import structural_similarity
 
 from fd_jax.completion import align, masking, merge, predictor
 from fd_jax.evaluation import metrics
-from fd_jax.render import camera, rasterizer
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import camera, rasterizer
+from fd_jax.splatting import gaussians as gs
 
 
 def test_dilate_matches_scipy():

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.render.ply: 3DGS PLY layout, round trips, foreign files, errors, atomicity."""
+"""Tests for fd_jax.splatting.ply: 3DGS PLY layout, round trips, foreign files, errors, atomicity."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import plyfile
 import pytest
 
-from fd_jax.render import gaussians, ply
+from fd_jax.splatting import gaussians, ply
 
 
 def _expected_names(sh_degree: int) -> list[str]:

@@ -5,7 +5,7 @@ import jax
 import numpy as np
 
 from fd_jax.completion import predictor, reproject
-from fd_jax.render import camera
+from fd_jax.splatting import camera
 
 W, H = 48, 32
 

@@ -12,7 +12,7 @@ from fd_jax.completion import schedule
 from fd_jax.completion.schedule import Pose
 from fd_jax.data import replica
 from fd_jax.errors import UserError
-from fd_jax.render import camera
+from fd_jax.splatting import camera
 
 
 def _schedule(angles=(10.0, -10.0), preset="", backward=0.0):

@@ -1,4 +1,4 @@
-"""Tests for fd_jax.render.sh against the numpy reference and basic SH properties."""
+"""Tests for fd_jax.splatting.sh against the numpy reference and basic SH properties."""
 
 import functools
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import reference_rasterizer as ref
 
-from fd_jax.render import gaussians as gs
-from fd_jax.render import sh as sh_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import sh as sh_lib
 
 N = 256
 

@@ -15,7 +15,7 @@ from fd_jax.completion import outputs, pipeline, stages
 from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.schedule import Pose
 from fd_jax.data import inputs
-from fd_jax.render import gaussians as gs
+from fd_jax.splatting import gaussians as gs
 
 
 def _config(**schedule):

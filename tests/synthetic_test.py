@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fd_jax.data import synthetic
-from fd_jax.render import camera as camera_lib
+from fd_jax.splatting import camera as camera_lib
 
 W, H = 160, 90   # small views keep the suite fast.
 

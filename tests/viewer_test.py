@@ -21,9 +21,9 @@ from fd_jax.completion import schedule as schedule_lib
 from fd_jax.data import io as io_lib
 from fd_jax.data import synthetic
 from fd_jax.errors import UserError
-from fd_jax.render import camera as camera_lib
-from fd_jax.render import gaussians as gs
-from fd_jax.render import rasterizer
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
 from fd_jax.viewer import run as run_lib
 from fd_jax.viewer import splats
 
