@@ -28,6 +28,7 @@ from fd_jax.completion import masking
 from fd_jax.completion import outputs
 from fd_jax.completion import schedule as schedule_lib
 from fd_jax.completion import stages
+from fd_jax.completion.predictor import GaussianPredictor
 from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.stages import initial_scene, make_predictor
 from fd_jax.data import inputs
@@ -105,15 +106,14 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None,
                     "depth.backend")
   make = lambda registry, kind: backends.make_backend(registry, kind,
                                                       config[kind].backend, config)
-  captioner = make(backends.CAPTIONERS, "caption")
-  inpainter = make(backends.INPAINTERS, "inpaint")
-  depth_backend = make(backends.DEPTH_ESTIMATORS, "depth")
-  predict = make_predictor(config)
+  hosts = _Hosts(captioner=make(backends.CAPTIONERS, "caption"),
+                 inpainter=make(backends.INPAINTERS, "inpaint"),
+                 depth=make(backends.DEPTH_ESTIMATORS, "depth"), predict=make_predictor(config))
   timing = {"input": time.perf_counter() - t}
   stage = io_lib.StagedWorkdir(workdir, overwrite=overwrite)
   try:
-    done = _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend,
-                 predict, stage, renderer or Renderer(config), timing)
+    done = _loop(config, view, hosts, poses=poses, eval_poses=eval_poses, stage=stage,
+                 renderer=renderer or Renderer(config), timing=timing)
     stage.commit()
     return done
   except BaseException:
@@ -131,16 +131,26 @@ def _timed(timing: dict, name: str):
     timing[name] = timing.get(name, 0.0) + time.perf_counter() - t
 
 
-def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, predict,
-          stage, renderer, timing) -> Completion:
+@dataclasses.dataclass(frozen=True)
+class _Hosts:
+  """The run's host-side stages (`fd_jax.backends` protocols) and its predictor."""
+
+  captioner: backends.Captioner
+  inpainter: backends.Inpainter
+  depth: backends.DepthEstimator
+  predict: GaussianPredictor
+
+
+def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
+          timing) -> Completion:
   log, timed = ProgressLog(stage.file("log.txt")), functools.partial(_timed, timing)
   for name in ("caption", "predict", "render", "inpaint", "merge", "optimise", "outputs"):
     timing.setdefault(name, 0.0)
   with timed("caption"):
-    prompt = captioner(view.image, image_name=view.name)
+    prompt = hosts.captioner(view.image, image_name=view.name)
   log(f"input {view.name} {view.camera.width}x{view.camera.height}; caption: {prompt!r}")
   with timed("predict"):
-    scene0, depth0 = initial_scene(config, view, predict, depth_backend)
+    scene0, depth0 = initial_scene(config, view, hosts.predict, hosts.depth)
   if view.depth is None and config.depth.input_backend == "auto":
     log(f"note: no depth for I0; every pose is a rotation about I0's camera centre, whose "
         f"image does not depend on depth (a homography), so a plane at "
@@ -151,7 +161,7 @@ def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, 
   initial_observed = {p: masking.coverage_mask(renderer(scene0, p.camera(view.camera)).alpha,
                                                threshold=config.mask.alpha_threshold)
                       for p in eval_poses}
-  b = int(predict.border)  # R0 keeps a predictor's border band: layers x (H+2b) x (W+2b)
+  b = int(hosts.predict.border)  # R0 keeps a predictor's border band: layers x (H+2b) x (W+2b)
   per_pixel = scene0.capacity // ((view.camera.width + 2 * b) * (view.camera.height + 2 * b))
   bound = gs.num_valid(scene0) + per_pixel * sum(int((~initial_observed[p]).sum())
                                                  for p in poses)
@@ -166,13 +176,13 @@ def _loop(config, view, poses, eval_poses, captioner, inpainter, depth_backend, 
         f"{100 * float(np.mean(obs.reprojected)):.1f}% ({log.eta(i - 1, len(poses))})")
     with timed("inpaint"):  # inpainting and the depth of the completed view
       seed = stages.host_seed(stages.stream_key(state.key, stages.Stream.INPAINT, i))
-      completed = stages.complete_view(config, inpainter, depth_backend, obs, prompt=prompt,
+      completed = stages.complete_view(config, hosts.inpainter, hosts.depth, obs, prompt=prompt,
                                        seed=seed)
     if completed.depth_fit:
       log(f"    depth aligned: scale {completed.depth_fit[0]:.4f} "
           f"shift {completed.depth_fit[1]:+.4f}")
     with timed("merge"):
-      state, added = stages.lift(state, predict, completed, cam, obs.hole)
+      state, added = stages.lift(state, hosts.predict, completed, cam, obs.hole)
     log(f"    merged {added} new Gaussians -> {gs.num_valid(state.scene)} total")
     if optimising:
       with timed("optimise"):
