@@ -43,11 +43,11 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.input.allow_aspect_change = False
 
   c.predictor = ml_collections.ConfigDict()
-  c.predictor.backend = "geometric"
+  c.predictor.backend = "geometric"  # geometric (placed on the given depth) or flash3d.
   c.predictor.scale_factor = 0.5  # Gaussian std dev = factor * depth / focal (pixel footprint).
   c.predictor.thickness = 0.1  # Std dev along the ray, relative to the footprint.
-  c.predictor.opacity = 0.99
-  c.predictor.sh_degree = 0
+  c.predictor.opacity = 0.99  # Opacity of every geometric Gaussian.
+  c.predictor.sh_degree = 0  # SH degree of the predicted colours (0: view-independent).
   c.predictor.second_layer = False  # A second Gaussian behind each pixel (fills disocclusions).
   c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
   c.predictor.second_layer_opacity = 0.5
@@ -81,30 +81,30 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.reproject.rel_tol = 0.02  # Relative depth agreement needed at all 4 samples.
 
   c.caption = ml_collections.ConfigDict()
-  c.caption.backend = "static"
-  c.caption.prompt = "an indoor room"
+  c.caption.backend = "static"  # static (caption.prompt), mapping (JSON file) or transformers_vlm.
+  c.caption.prompt = "an indoor room"  # The caption t0 of the static backend.
   c.caption.mapping_file = ""  # JSON {image file name: caption} for the `mapping` backend.
   # `transformers_vlm` (extra [vlm]): a local image-text-to-text model folder, e.g. a copy
   # of Llama-3.2-11B-Vision-Instruct, LLaVA or Qwen2-VL. `prompt` is its fallback caption.
   c.caption.model_path = ""
-  c.caption.question = "Describe the scene briefly."
+  c.caption.question = "Describe the scene briefly."  # What the VLM is asked about I0.
   c.caption.style = "short"  # short: one sentence (fits CLIP's 77 tokens); long: detailed.
   c.caption.temperature = 0.0  # 0 = greedy; > 0 samples, seeded by `seed`.
-  c.caption.max_new_tokens = 60
+  c.caption.max_new_tokens = 60  # Longest caption the VLM may write.
   c.caption.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
   c.caption.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
   c.inpaint = ml_collections.ConfigDict()
-  c.inpaint.backend = "opencv_telea"
+  c.inpaint.backend = "opencv_telea"  # opencv_telea, opencv_ns, patchmatch, sd2_inpaint, sdxl_inpaint
   c.inpaint.radius = 5  # cv2.inpaint neighbourhood radius (pixels).
   c.inpaint.patch_size = 3  # `patchmatch` (extra [patchmatch]): patch radius in pixels.
   # `sd2_inpaint` / `sdxl_inpaint` (extra [diffusion]): a local diffusers folder, e.g. a
   # copy of stabilityai/stable-diffusion-2-inpainting. The seed comes from the run key.
   c.inpaint.model_path = ""
   c.inpaint.strength = 1.0  # 1 = repaint the hole from noise.
-  c.inpaint.steps = 50
-  c.inpaint.guidance_scale = 7.5
-  c.inpaint.negative_prompt = ""
+  c.inpaint.steps = 50  # Diffusion denoising steps.
+  c.inpaint.guidance_scale = 7.5  # Classifier-free guidance weight of the prompt.
+  c.inpaint.negative_prompt = ""  # What the diffusion model should avoid ("" = none).
   c.inpaint.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
   c.inpaint.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
   c.inpaint.work_pixels = 0  # Model input area (aspect kept, sides % 8); 0 = native (512^2 SD2).
@@ -120,7 +120,7 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.depth.input_backend = "auto"
   c.depth.constant = 3.0  # Metres, for the `constant` backend.
   c.depth.align = True  # Fit scale (and shift) of new depth to the scene on observed pixels.
-  c.depth.align_shift = False
+  c.depth.align_shift = False  # Also fit a shift (not only a scale).
   c.depth.align_iters = 10  # IRLS iterations of the robust fit.
   # `transformers_depth` (extra [depth]): a local depth-estimation model folder, e.g. a
   # copy of Depth-Anything-V2-Metric-Indoor-Large-hf.
@@ -132,30 +132,30 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.depth.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
   c.optimise = ml_collections.ConfigDict()
-  c.optimise.enabled = True
+  c.optimise.enabled = True  # Adam over all frames after each merge (the merge optimisation).
   c.optimise.iters = 10  # Adam iterations after each merge.
   c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
   c.optimise.always_newest = True  # The frame just merged is in every sampled batch.
   c.optimise.final_iters = 20  # Extra iterations after the last merge (0 = none).
   c.optimise.final_frames_per_iter = 2  # Frames per final iteration; 0 = all.
-  c.optimise.lr_means = 1e-3
+  c.optimise.lr_means = 1e-3  # Adam learning rates per parameter group:
   c.optimise.lr_quats = 1e-3
   c.optimise.lr_log_scales = 3e-3
   c.optimise.lr_opacity = 1e-2
   c.optimise.lr_sh = 2e-2
   c.optimise.input_frame_weight = 1.0  # Weight of I0 relative to completed frames.
-  c.optimise.log_every = 10
+  c.optimise.log_every = 10  # Log the L1 loss every this many steps.
 
   c.render = ml_collections.ConfigDict()
-  c.render.tile_size = 8
+  c.render.tile_size = 8  # Rasterizer tile side in pixels.
   # Low-pass added to every projected covariance (px^2). 3DGS/gsplat use 0.3; 0.1 keeps
   # per-pixel Gaussians sharper (+3 dB on rotated views of the demo, see README).
   c.render.eps2d = 0.1
   c.render.capacity_margin = 1.5  # Head room when planning rasterizer capacities.
-  c.render.background = (0.0, 0.0, 0.0)
+  c.render.background = (0.0, 0.0, 0.0)  # RGB behind the Gaussians (black: unobserved reads as 0).
 
   c.output = ml_collections.ConfigDict()
-  c.output.turntable = True
+  c.output.turntable = True  # Write a yaw-sweep video of the final scene.
   c.output.turntable_frames = 24  # Frames per sweep (there and back).
   c.output.turntable_format = "mp4"  # mp4 (falls back to gif without an encoder) or gif.
   # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
