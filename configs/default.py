@@ -95,7 +95,7 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.caption.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
   c.inpaint = ml_collections.ConfigDict()
-  c.inpaint.backend = "opencv_telea"  # opencv_telea, opencv_ns, patchmatch, sd2_inpaint, sdxl_inpaint
+  c.inpaint.backend = "opencv_telea"  # also opencv_ns, patchmatch, sd2_inpaint, sdxl_inpaint
   c.inpaint.radius = 5  # cv2.inpaint neighbourhood radius (pixels).
   c.inpaint.patch_size = 3  # `patchmatch` (extra [patchmatch]): patch radius in pixels.
   # `sd2_inpaint` / `sdxl_inpaint` (extra [diffusion]): a local diffusers folder, e.g. a
