@@ -289,13 +289,13 @@ class SceneEvaluator:
       elif method.kind == "warp_homography":
         warped, seen = reproject.warp_rotation(native, cam_native, cam)
         hole = np.asarray(masking.dilate(~seen, pixels=int(cfg.mask.dilate_px)))
-        s = int(jax.random.randint(jax.random.fold_in(key, i), (), 0, 2**31 - 1))
+        s = stages.host_seed(jax.random.fold_in(key, i))
         image = np.where(hole[..., None], inpainter(warped, hole, prompt=caption, seed=s),
                          warped)
       else:
         hole = np.asarray(masking.hole_mask(out0.alpha, threshold=cfg.mask.alpha_threshold,
                                             dilate_px=cfg.mask.dilate_px))
-        s = int(jax.random.randint(jax.random.fold_in(key, i), (), 0, 2**31 - 1))
+        s = stages.host_seed(jax.random.fold_in(key, i))
         image = inpainter(out0.rgb, hole, prompt=caption, seed=s)
       images.append(np.clip(np.asarray(image, np.float32), 0.0, 1.0))
     images = np.stack(images)
