@@ -102,18 +102,15 @@ def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: 
             near: float = 0.01, far: float = 1e10, eps2d: float = 0.3) -> Projected:
   """EWA projection of 3D Gaussians to screen-space conics (see module docstring)."""
   dtype = means.dtype
-  rot_w, t_w = viewmat[:3, :3], viewmat[:3, 3]
-  p_cam = means @ rot_w.T + t_w
-  x, y, z = p_cam[:, 0], p_cam[:, 1], p_cam[:, 2]
+  # Written per component ([N] arrays, 3x3 algebra unrolled): XLA:CPU runs batches of
+  # tiny matrix products far slower than the fused elementwise loops this becomes.
+  rw = [[viewmat[i, j] for j in range(3)] for i in range(3)]
+  mx, my, mz = means[:, 0], means[:, 1], means[:, 2]
+  x, y, z = (rw[i][0] * mx + rw[i][1] * my + rw[i][2] * mz + viewmat[i, 3] for i in range(3))
   in_depth = (z >= near) & (z <= far)
   # Culled Gaussians get z = 1 so that every expression (and gradient) stays finite.
   zs = jnp.where(in_depth, z, 1.0)
   fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-
-  rot = gs.quat_to_rotmat(gs.normalize_quats(quats))
-  m = rot * scales[:, None, :]
-  cov_world = m @ jnp.swapaxes(m, -1, -2)
-  cov_cam = rot_w @ cov_world @ rot_w.T
 
   tan_fovx = 0.5 * width / fx
   tan_fovy = 0.5 * height / fy
@@ -124,15 +121,22 @@ def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: 
   lim_y_neg = cy / fy + slack * tan_fovy
   tx = zs * jnp.clip(x / zs, -lim_x_neg, lim_x_pos)
   ty = zs * jnp.clip(y / zs, -lim_y_neg, lim_y_pos)
-  zeros = jnp.zeros_like(zs)
-  jac = jnp.stack([
-      jnp.stack([fx / zs, zeros, -fx * tx / (zs * zs)], -1),
-      jnp.stack([zeros, fy / zs, -fy * ty / (zs * zs)], -1),
-  ], -2)  # [N, 2, 3]
-  cov2d = jac @ cov_cam @ jnp.swapaxes(jac, -1, -2)
-  a = cov2d[:, 0, 0] + eps2d
-  b = cov2d[:, 0, 1]
-  c = cov2d[:, 1, 1] + eps2d
+
+  # Sigma2d = J W R S (J W R S)^T: the 2x3 factor T = J W R S, then its Gram matrix.
+  qw, qx, qy, qz = jnp.moveaxis(gs.normalize_quats(quats), -1, 0)
+  r = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+       [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+       [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]]
+  s = [scales[:, 0], scales[:, 1], scales[:, 2]]
+  wrs = [[(rw[i][0] * r[0][j] + rw[i][1] * r[1][j] + rw[i][2] * r[2][j]) * s[j]
+          for j in range(3)] for i in range(3)]
+  j00, j02 = fx / zs, -fx * tx / (zs * zs)
+  j11, j12 = fy / zs, -fy * ty / (zs * zs)
+  t0 = [j00 * wrs[0][j] + j02 * wrs[2][j] for j in range(3)]
+  t1 = [j11 * wrs[1][j] + j12 * wrs[2][j] for j in range(3)]
+  a = t0[0] * t0[0] + t0[1] * t0[1] + t0[2] * t0[2] + eps2d
+  b = t0[0] * t1[0] + t0[1] * t1[1] + t0[2] * t1[2]
+  c = t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2] + eps2d
   det = a * c - b * b
   det_ok = det > 0
   inv_det = 1.0 / jnp.where(det_ok, det, 1.0)
