@@ -32,11 +32,16 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.input.scene = ""  # Scene id within `dataset`, e.g. "3".
   c.input.synthetic_seed = 0  # Room of fd_jax.data.synthetic when `image` and `dataset` are empty.
   c.input.synthetic_hfov_deg = 70.0
-  # Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
-  # resize to the working size, optionally zero-pad `pad` px for a network input.
-  c.input.crop_multiple = 64
-  c.input.width = 256  # Working resolution.
-  c.input.height = 144
+  c.input.synthetic_width = 256  # The size the synthetic room is rendered at (it has no own).
+  c.input.synthetic_height = 144
+  # Working resolution: 0 = the image's own size (after the crop); one side 0 follows
+  # the aspect ratio of the other. Huge photographs are shrunk to `max_side` (0 = no cap).
+  c.input.width = 0
+  c.input.height = 0
+  c.input.max_side = 1280
+  # Centre-crop to multiples of this first (1 = none; the published recipe uses 64 for
+  # a network input).
+  c.input.crop_multiple = 1
   c.input.pad = 0  # Padding for learned predictors; renders and losses use the unpadded part.
   # Resizing the cropped image to the working size may stretch its aspect ratio by at
   # most 1.5x; larger changes are refused unless this is set.
@@ -44,13 +49,20 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
 
   c.predictor = ml_collections.ConfigDict()
   c.predictor.backend = "geometric"  # geometric (placed on the given depth) or flash3d.
-  c.predictor.scale_factor = 0.5  # Gaussian std dev = factor * depth / focal (pixel footprint).
+  # Two Gaussians per pixel: a sharp one (exact at I0's camera) and, behind it, a wider
+  # one that fills the gaps between pixel centres in rotated views (README "R0").
+  c.predictor.scale_factor = 0.25  # Gaussian std dev = factor * depth / focal (pixel footprint).
   c.predictor.thickness = 0.1  # Std dev along the ray, relative to the footprint.
   c.predictor.opacity = 0.99  # Opacity of every geometric Gaussian.
   c.predictor.sh_degree = 0  # SH degree of the predicted colours (0: view-independent).
-  c.predictor.second_layer = False  # A second Gaussian behind each pixel (fills disocclusions).
+  c.predictor.second_layer = True  # A second Gaussian behind each pixel.
   c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
-  c.predictor.second_layer_opacity = 0.5
+  c.predictor.second_layer_opacity = 0.99
+  c.predictor.second_layer_scale_factor = 0.5  # Its footprint factor (0 = scale_factor).
+  # New views' hole pixels are lifted at 1/this of the resolution (blocks of d x d pixels,
+  # d^2 fewer Gaussians, d times wider): inpainted fills carry little fine detail. 1 = per
+  # pixel (e.g. for a diffusion inpainter's detailed fills).
+  c.predictor.new_view_downsample = 2
   # backend=flash3d: the .npz written by experiments/convert_flash3d.py (README "Flash3D").
   # Its SH degree (1) and layers come from the checkpoint; input.pad is its border padding.
   c.predictor.params = ""
@@ -133,18 +145,31 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
 
   c.optimise = ml_collections.ConfigDict()
   c.optimise.enabled = True  # Adam over all frames after each merge (the merge optimisation).
-  c.optimise.iters = 10  # Adam iterations after each merge.
+  # Few iterations: R0 and every lifted view already reproduce their own frames (two
+  # layers per pixel), so the fit only evens out seams; measured on the synthetic suite
+  # at 300x170, 10 + 20 iterations gave +0.1-0.5 dB over none at 40x the run time
+  # (docs/results.md). Raise them for diffusion inpainters, whose fills disagree.
+  c.optimise.iters = 2  # Adam iterations after each merge.
   c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
   c.optimise.always_newest = True  # The frame just merged is in every sampled batch.
-  c.optimise.final_iters = 20  # Extra iterations after the last merge (0 = none).
+  c.optimise.final_iters = 2  # Extra iterations after the last merge (0 = none).
   c.optimise.final_frames_per_iter = 2  # Frames per final iteration; 0 = all.
+  # Each drawn frame larger than this many pixels is rendered and scored in a random
+  # tile-aligned window of at most this many (a lifted frame's windows contain its
+  # hole's centre): patch training, for full-resolution photographs. 0 = whole frames.
+  c.optimise.crop_pixels = 100_000
+  # Means, rotations and scales are optimised too when I0's depth is a measurement (a
+  # file, a dataset's or the room's truth, a model's): auto. When it is a plane (no depth,
+  # pure rotations), the geometry is unobservable and fitting it only blurs R0: colours
+  # and opacities only (on real photographs +1-3 dB, docs/results.md). on / off force it.
+  c.optimise.geometry = "auto"
   c.optimise.lr_means = 1e-3  # Adam learning rates per parameter group:
   c.optimise.lr_quats = 1e-3
   c.optimise.lr_log_scales = 3e-3
   c.optimise.lr_opacity = 1e-2
   c.optimise.lr_sh = 2e-2
   c.optimise.input_frame_weight = 1.0  # Weight of I0 relative to completed frames.
-  c.optimise.log_every = 10  # Log the L1 loss every this many steps.
+  c.optimise.log_every = 10  # Log the L1 loss every this many steps (and the last).
 
   c.render = ml_collections.ConfigDict()
   c.render.tile_size = 8  # Rasterizer tile side in pixels.
@@ -177,7 +202,13 @@ def paper(c: ml_collections.ConfigDict) -> None:
   """The published settings: 576x320 with a 32 px border, Adam lr 1e-3 x 100 per merge
   over every frame, no depth alignment, no hole dilation, raw-render supervision."""
   c.input.width, c.input.height = 576, 320
+  c.input.crop_multiple = 64
   c.input.pad = 32
+  # One geometric Gaussian per pixel (the published predictor is Flash3D: backend=flash3d).
+  c.predictor.scale_factor, c.predictor.second_layer = 0.5, False
+  c.predictor.new_view_downsample = 1  # every pixel of a new view, whole frames
+  c.optimise.crop_pixels = 0
+  c.optimise.geometry = "on"  # the published code optimises every parameter
   c.predictor.sh_degree = 1
   c.optimise.iters = 100
   c.optimise.frames_per_iter = 0

@@ -84,7 +84,8 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # The pipeline every `pipeline` method runs (configs/default.py), changed for evaluation:
   c.pipeline = default.get_config()
   p = c.pipeline
-  p.input.crop_multiple = 1  # model the whole ground-truth frame (no centre crop)
+  # The input's own resolution (input.width = height = 0, no crop): the whole
+  # ground-truth frame at the size it is scored at.
   p.caption.backend = "mapping"  # input/image_prompt_mapping.json of the dataset
   p.output.turntable = False
   return configs.apply_variants(c, variants, VARIANTS)

@@ -201,10 +201,11 @@ def test_baselines_on_a_tiny_scene(tmp_path):
     assert np.isfinite(r["psnr"]) and -1 <= r["ssim"] <= 1 and r["clip"] is None
   assert (recs["warp_inpaint_2d"]["angles"]["-30"]["psnr_hole"]
           > recs["flash3d_only"]["angles"]["-30"]["psnr_hole"] + 3)
-  # The exact warp of I0 at the ground truth's resolution beats splatting a 64x36 copy.
+  # The exact warp of I0 at the ground truth's resolution beats splatting a 64x36 copy
+  # (by 0.4 dB at -30 with the two-layer R0, 0.5+ with the old one-layer R0).
   for a in ("-30", "+20"):
     assert recs["warp_homography"]["angles"][a]["psnr"] > recs["warp_inpaint_2d"]["angles"][a][
-        "psnr"] + 0.5
+        "psnr"] + 0.2
   assert recs["flash3d_only"]["caption"] == json.loads(
       (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
   # A record makes a re-run skip the work.

@@ -394,12 +394,12 @@ def test_a_tiny_image_is_refused(tmp_path):
     inputs.load_input(_image_config(path).input, [])
 
 
-@pytest.mark.parametrize("width, height", [(7, 64), (96, 0), (96, 31)])
+@pytest.mark.parametrize("width, height", [(7, 64), (0, 12), (96, 31)])
 def test_a_tiny_working_size_is_refused(image_files, width, height):
   c = _image_config(image_files[0])
   c.input.width, c.input.height = width, height
   with pytest.raises(UserError, match=r"input\.(width|height)=\d+: the working size must be "
-                     r"at least 32 px"):
+                     r"0 \(the image's own\) or at least 32 px"):
     inputs.load_input(c.input, [])
   c = default.get_config()  # the synthetic room too
   c.input.width = width if width < 32 else 64
@@ -423,6 +423,38 @@ def test_an_aspect_change_beyond_the_limit_is_refused_unless_asked_for(tmp_path)
   c = _image_config(_save_rgb(tmp_path / "ok.png", 200, 130))
   c.input.width, c.input.height = 128, 64
   assert inputs.load_input(c.input, []).image.shape == (64, 128, 3)
+
+
+def test_the_default_working_size_is_the_image_own(tmp_path, capsys):
+  """width = height = 0: the photo's own size (no crop), capped by max_side with a note."""
+  c = default.get_config()
+  c.input.image = _save_rgb(tmp_path / "photo.png", 1200, 680)
+  view = inputs.load_input(c.input, [])
+  assert view.image.shape == (680, 1200, 3)
+  assert (view.camera.width, view.camera.height) == (1200, 680)
+  assert "max_side" not in capsys.readouterr().out
+  c.input.max_side = 600
+  view = inputs.load_input(c.input, [])
+  assert view.image.shape == (340, 600, 3)
+  assert float(view.camera.fx) == pytest.approx(
+      camera.fx_from_hfov(60.0, 1200) / 2, rel=1e-6)  # intrinsics follow the resize
+  assert "the 1200x680 input is worked on at 600x340 (input.max_side=600" in (
+      capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("width, height, crop, expect", [
+    (0, 0, 1, (200, 130)), (0, 0, 64, (192, 128)), (100, 0, 1, (100, 65)),
+    (0, 65, 1, (100, 65)), (96, 64, 1, (96, 64))])
+def test_working_size_follows_the_given_side(width, height, crop, expect):
+  c = default.get_config().input
+  c.width, c.height, c.crop_multiple = width, height, crop
+  assert inputs.working_size(c, (200, 130)) == expect
+
+
+def test_the_synthetic_room_is_rendered_at_its_own_size():
+  c = default.get_config().input
+  c.synthetic_width, c.synthetic_height = 96, 54
+  assert inputs.load_input(c, []).image.shape == (54, 96, 3)
 
 
 def test_check_aspect_change_uses_the_cropped_size():

@@ -307,3 +307,45 @@ def test_per_leaf_learning_rates(problem, full_step):
       # float32 rounding of old + update adds up to one ulp of the old value.
       assert np.all(delta <= lr + np.spacing(np.abs(old))), name
       assert delta.max() == pytest.approx(lr, rel=1e-3), name
+
+
+def test_crop_size_keeps_the_aspect_and_whole_tile_offsets():
+  cw, ch = optimise.crop_size(1200, 680, 100_000, 8)
+  assert cw * ch <= 100_000 and (1200 - cw) % 8 == 0 and (680 - ch) % 8 == 0
+  assert cw / ch == pytest.approx(1200 / 680, rel=0.03) and cw * ch > 90_000
+  assert optimise.crop_size(600, 340, 0, 8) == (0, 0)  # crops off
+  assert optimise.crop_size(256, 144, 100_000, 8) == (0, 0)  # small frames stay whole
+
+
+def test_crop_origins_are_on_the_tile_grid_and_contain_the_focus():
+  settings = dataclasses.replace(_settings(types.SimpleNamespace(
+      tile_capacity=32, max_intersections=4096), 2), width=1200, height=680, crop_width=416,
+      crop_height=232)
+  focus = jnp.array([[1100.5, 300.5], [-1.0, -1.0]] * 200)
+  o = np.asarray(optimise._crop_origins(jax.random.key(3), focus, settings))  # pylint: disable=protected-access
+  assert (o % 8 == 0).all() and (o >= 0).all()
+  assert (o[:, 0] <= 1200 - 416).all() and (o[:, 1] <= 680 - 232).all()
+  f = o[0::2]
+  assert ((f[:, 0] <= 1100.5) & (1100.5 < f[:, 0] + 416)).all()
+  assert ((f[:, 1] <= 300.5) & (300.5 < f[:, 1] + 232)).all()
+  anywhere = o[1::2]  # no focus: the whole range is drawn
+  assert anywhere[:, 0].min() < 100 and anywhere[:, 0].max() > 700
+
+
+def test_cropped_loss_is_the_l1_on_each_frame_window(problem):
+  """With crops, aux['loss'] is the L1 of the reference render on the drawn windows."""
+  settings = dataclasses.replace(_settings(problem, 0), crop_width=16, crop_height=16)
+  step_pair = optimise.make_optimise_step(settings, problem.cams[0].K)
+  t = problem.targets
+  focus = jnp.array([[-1.0, -1.0], [30.0, 20.0], [-1.0, -1.0]])
+  frames = _frames(problem, t, [0, 1, 2], [1.0, 1.0, 1.0])._replace(focus=focus)
+  key = 4
+  _, _, aux = _run(step_pair, problem.scene, frames, key=key)
+  origin = np.asarray(optimise._crop_origins(  # pylint: disable=protected-access
+      jax.random.fold_in(jax.random.key(key), 1), focus, settings))
+  assert origin[1, 0] == 16 and origin[1, 1] == 8  # the only windows holding (30, 20)
+  l1 = []
+  for i, (x, y) in enumerate(origin):
+    full = _reference_rgb(problem.scene, problem.cams[i])
+    l1.append(np.mean(np.abs(full[y:y + 16, x:x + 16] - t[i][y:y + 16, x:x + 16])))
+  assert float(aux["loss"]) == pytest.approx(np.mean(l1), abs=1e-4)

@@ -68,6 +68,14 @@ def test_predictor_places_gaussians_on_the_pixel_rays():
                              np.asarray(image).reshape(-1, 3), atol=1e-6)
   two = predictor.GeometricPredictor(second_layer=True)(image, depth, cam)
   assert two.capacity == 2 * 24 * 32
+  # The second layer sits behind, with its own footprint and opacity.
+  two = predictor.GeometricPredictor(scale_factor=0.25, second_layer=True,
+                                     second_layer_offset=0.05, second_layer_opacity=0.7,
+                                     second_layer_scale_factor=0.5)(image, depth, cam)
+  front, back = np.asarray(two.scales[:24 * 32]), np.asarray(two.scales[24 * 32:])
+  np.testing.assert_allclose(back[:, :2], 2 * 1.05 * front[:, :2], rtol=1e-5)
+  np.testing.assert_allclose(np.asarray(two.means[24 * 32:, 2]), 2.1, rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(two.opacities[24 * 32:]), 0.7, rtol=1e-5)
 
 
 @pytest.mark.parametrize("sh_degree", [0, 1])
@@ -142,7 +150,9 @@ def test_initial_scene_depth_sources():
     c.depth.input_backend, c.depth.backend, c.depth.constant = "model", "constant", 2.5
   scene, depth0 = pipeline.initial_scene(c, view, predict)  # the backend's estimate wins
   np.testing.assert_array_equal(depth0, np.full(view.depth.shape, 2.5, np.float32))
-  np.testing.assert_allclose(np.asarray(scene.means[:, 2]), 2.5, rtol=1e-6)
+  n = depth0.size  # two layers: the sharp one on the depth, the wide one 5 % behind
+  np.testing.assert_allclose(np.asarray(scene.means[:n, 2]), 2.5, rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(scene.means[n:, 2]), 2.5 * 1.05, rtol=1e-6)
   pipeline.validate_config(c)
   with c.unlocked():
     c.depth.backend = "rendered"

@@ -153,3 +153,27 @@ def test_warp_rotation_of_a_real_photograph():
   assert seen1[5:-5, 5:w // 2].all() and not seen1[:, -1].any()  # new content on the right
   err = np.sqrt(np.mean((back[ok] - image[ok]) ** 2))
   assert -20 * np.log10(err) > 33  # there and back: two bicubic resamplings
+
+
+def test_unseen_by_is_what_the_earlier_views_do_not_see():
+  """Yaw +10 from I0 (70 deg hfov): the unseen pixels are the right strip (from the column
+  where I0's right edge lands) and, through perspective, the top and bottom corners
+  beside it: the complement of the exact homography warp's coverage."""
+  f = camera.fx_from_hfov(70.0, 160)
+  cam0 = camera.make_camera(fx=f, fy=f, cx=80.0, cy=45.0, width=160, height=90)
+  cam = camera.rotate_yaw(cam0, 10.0)
+  assert not reproject.unseen_by([cam], cam).any()
+  unseen = reproject.unseen_by([cam0], cam)
+  d = np.asarray(cam.viewmat)[:3, :3] @ np.array([80.0 / f, 0.0, 1.0])  # I0's right edge
+  first = int(np.ceil(f * d[0] / d[2] + 80.0 - 0.5))
+  row = unseen[45]
+  assert row[first:].all() and not row[:first].any()
+  # The warp's `seen` keeps 2 px from I0's edge (its bicubic support): a 2-3 px wider
+  # complement.
+  _, seen = reproject.warp_rotation(np.zeros((90, 160, 3), np.float32), cam0, cam)
+  assert not (unseen & seen).any()
+  grown = cv2.dilate(unseen.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+  assert not (~seen & ~grown)[3:-3, 3:-3].any()  # (and I0's own 2 px border)
+  # Seen by I0 and by yaw +20 together: only slivers of yaw +10's corners are left.
+  both = reproject.unseen_by([cam0, camera.rotate_yaw(cam0, 20.0)], cam)
+  assert both.sum() < 0.05 * unseen.sum() and not both[10:-10].any()

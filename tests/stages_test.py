@@ -56,7 +56,14 @@ def test_each_stage_on_one_pose():
   assert done.depth_fit is not None  # depth.align is on
 
   lifted, added = stages.lift(state, predict, done, cam, obs.hole)
-  assert added == int(obs.hole.sum())  # one Gaussian per hole pixel (geometric predictor)
+  assert added == 2 * int(obs.hole.sum())  # the geometric predictor's two per hole pixel
+  ys, xs = np.nonzero(obs.hole)
+  assert lifted.frames[1].focus == pytest.approx((xs.mean() + 0.5, ys.mean() + 0.5))
+  # Lifted in 2x2 blocks: a block is kept when any of its pixels is a hole.
+  coarse, added2 = stages.lift(state, predict, done, cam, obs.hole, downsample=2)
+  blocks = obs.hole.reshape(h // 2, 2, w // 2, 2).any(axis=(1, 3))
+  assert added2 == 2 * int(blocks.sum()) == gs.num_valid(coarse.scene) - gs.num_valid(state.scene)
+  assert coarse.frames[1].image is done.image  # the frame keeps the full resolution
   assert gs.num_valid(lifted.scene) == gs.num_valid(state.scene) + added
   assert lifted.scene.capacity == state.scene.capacity  # written into free slots
   assert len(lifted.frames) == 2 and lifted.frames[1].camera is cam

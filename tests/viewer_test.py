@@ -164,7 +164,7 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
     view.show_scene("00_input")
     assert not view._nodes["final"].visible and view._nodes["00_input"].visible
     r0 = splats.load_npz(os.path.join(run_dir, "scenes", "00_input.npz"))
-    assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 128 * 72
+    assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 2 * 128 * 72  # 2 layers
     assert len(view.splats("final")[0]) > len(view.splats("00_input")[0])
     assert sorted(view._frustums) == [0, 1, 2]
     view.set_image_kind("mask")

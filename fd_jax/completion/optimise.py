@@ -4,8 +4,16 @@
     targets [F, H, W, 3] float32, viewmats [F, 4, 4], weights [F] (0 = unused slot).
   Loss = sum_f w_f * mean |render_f - target_f| / sum_f w_f   (L1 averaged over frames),
   over `frames_per_iter` frames drawn per step with probability proportional to w
-  (all F frames when it is 0); the `newest` frame, when set, is always one of them. Trainable leaves: means, quats, log_scales,
-  opacity_logits, sh; `valid` is fixed.
+  (all F frames when it is 0); the `newest` frame, when set, is always one of them.
+  Trainable leaves: means, quats, log_scales, opacity_logits, sh; `valid` is fixed.
+
+  Crops (`crop_width` x `crop_height` > 0): each drawn frame is rendered, and scored, in
+  a window of that size only (random patches, as in patch-based NeRF / 3DGS training),
+  which divides the compositing work by the area ratio. Windows start on the tile grid
+  (so each of their tiles is a tile of the whole frame, and the frame's capacities
+  hold), anywhere in the frame, or, for a frame with a `focus` point (the centre of the
+  hole it filled), so that they contain it. The 1.3x field-of-view clamp of the
+  projection then refers to the window: only Gaussians far outside it are affected.
 """
 
 from __future__ import annotations
@@ -20,7 +28,8 @@ import optax
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import rasterizer
 
-__all__ = ["Frames", "OptimiseSettings", "make_optimiser", "make_optimise_step", "trainable"]
+__all__ = ["Frames", "OptimiseSettings", "make_optimiser", "make_optimise_step", "trainable",
+           "crop_size"]
 
 TRAINABLE = ("means", "quats", "log_scales", "opacity_logits", "sh")
 
@@ -32,6 +41,8 @@ class Frames(NamedTuple):
   # Slot always rendered when sampling (the frame just merged, whose new Gaussians
   # need fitting most); -1 = none.
   newest: jax.Array | int = -1
+  # [F, 2] float32 (x, y) pixel each frame's crops contain; negative = anywhere.
+  focus: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +57,8 @@ class OptimiseSettings:
   max_intersections: int
   frames_per_iter: int
   background: tuple
+  crop_width: int = 0  # 0 = whole frames
+  crop_height: int = 0
 
 
 def trainable(scene: gs.GaussianScene) -> dict:
@@ -58,6 +71,31 @@ def make_optimiser(lrs) -> optax.GradientTransformation:
                                {k: k for k in TRAINABLE})
 
 
+def crop_size(width: int, height: int, max_pixels: int, tile_size: int) -> tuple[int, int]:
+  """The largest window of the frame's aspect with at most `max_pixels` pixels whose
+  offsets from the frame's edges are whole tiles (0, 0 when the frame is that small)."""
+  if not max_pixels or width * height <= max_pixels:
+    return 0, 0
+  s = (max_pixels / (width * height)) ** 0.5
+  cw = width - tile_size * -(-(width - s * width) // tile_size)
+  ch = height - tile_size * -(-(height - s * height) // tile_size)
+  return max(int(cw), tile_size), max(int(ch), tile_size)
+
+
+def _crop_origins(key, focus, settings: OptimiseSettings):
+  """Tile-aligned window origins [n, 2] int32, containing `focus` where it is >= 0."""
+  ts = settings.tile_size
+  size = jnp.array([settings.crop_width, settings.crop_height], jnp.float32)
+  full = jnp.array([settings.width, settings.height], jnp.float32)
+  top = jnp.floor((full - size) / ts)  # largest origin, in tiles
+  has = focus >= 0
+  lo = jnp.where(has, jnp.clip(jnp.ceil((focus - size + 1) / ts), 0, top), 0)
+  hi = jnp.where(has, jnp.clip(jnp.floor(focus / ts), 0, top), top)
+  u = jax.random.uniform(key, focus.shape)
+  tiles = jnp.clip(jnp.floor(lo + u * (hi - lo + 1)), lo, hi)
+  return (tiles * ts).astype(jnp.int32)
+
+
 def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
   """Returns a jitted `step(scene, opt_state, frames, key) -> (scene, opt_state, aux)`.
 
@@ -67,10 +105,14 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
   optimiser = make_optimiser(settings.lrs)
   background = jnp.asarray(settings.background, jnp.float32)
 
-  def render_frame(scene, viewmat):
+  cropped = bool(settings.crop_width and settings.crop_height)
+  width = settings.crop_width if cropped else settings.width
+  height = settings.crop_height if cropped else settings.height
+
+  def render_frame(scene, viewmat, k):
     means, quats, scales, opacities, sh = gs.activated(scene)
-    out = rasterizer.rasterize(means, quats, scales, opacities, sh, viewmat, K,
-                               width=settings.width, height=settings.height,
+    out = rasterizer.rasterize(means, quats, scales, opacities, sh, viewmat, k,
+                               width=width, height=height,
                                sh_degree=scene.sh_degree, background=background,
                                tile_size=settings.tile_size, eps2d=settings.eps2d,
                                tile_capacity=settings.tile_capacity,
@@ -93,8 +135,16 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
     else:
       idx = jnp.arange(f)
       weights = frames.weights
-    rgb, overflow = jax.vmap(render_frame, in_axes=(None, 0))(scene, frames.viewmats[idx])
-    l1 = jnp.mean(jnp.abs(rgb - frames.targets[idx]), axis=(1, 2, 3))
+    targets = frames.targets[idx]
+    ks = jnp.broadcast_to(jnp.asarray(K, jnp.float32), (idx.shape[0], 3, 3))
+    if cropped:
+      focus = (jnp.full((f, 2), -1.0) if frames.focus is None else frames.focus)[idx]
+      origin = _crop_origins(jax.random.fold_in(key, 1), focus, settings)  # [n, 2] int32
+      ks = ks.at[:, 0, 2].add(-origin[:, 0]).at[:, 1, 2].add(-origin[:, 1])
+      targets = jax.vmap(lambda t, o: jax.lax.dynamic_slice(
+          t, (o[1], o[0], 0), (height, width, 3)))(targets, origin)
+    rgb, overflow = jax.vmap(render_frame, in_axes=(None, 0, 0))(scene, frames.viewmats[idx], ks)
+    l1 = jnp.mean(jnp.abs(rgb - targets), axis=(1, 2, 3))
     return jnp.sum(weights * l1) / jnp.sum(weights), jnp.max(overflow)
 
   def step(scene, opt_state, frames, key):

@@ -26,6 +26,7 @@ import numpy as np
 from fd_jax import backends
 from fd_jax.completion import masking
 from fd_jax.completion import outputs
+from fd_jax.completion import reproject
 from fd_jax.completion import schedule as schedule_lib
 from fd_jax.completion import stages
 from fd_jax.completion.predictor import GaussianPredictor
@@ -50,6 +51,9 @@ def validate_config(config) -> None:
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (stages.PREDICTORS, "predictor", config.predictor.backend)):
     backends.check_backend_name(registry, kind, name)
+  if config.optimise.geometry not in ("auto", "on", "off"):
+    raise UserError(f"optimise.geometry {config.optimise.geometry!r} is unknown; use auto, on "
+                    "or off")
   if config.depth.input_backend not in ("auto", "constant", "model"):
     raise UserError(f"depth.input_backend {config.depth.input_backend!r} is unknown; use auto, "
                     "constant or model")
@@ -62,8 +66,11 @@ def validate_config(config) -> None:
   if config.output.turntable_format not in ("mp4", "gif"):
     raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
                     "use mp4 or gif")
-  if config.input.width <= 0 or config.input.height <= 0:
-    raise UserError(f"working size {config.input.width}x{config.input.height} must be positive")
+  inputs.check_working_size(config.input)
+  for name, value, low in (("predictor.new_view_downsample", config.predictor.new_view_downsample, 1),
+                           ("optimise.crop_pixels", config.optimise.crop_pixels, 0)):
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+      raise UserError(f"{name}={value!r} must be an integer of at least {low}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +138,30 @@ def _timed(timing: dict, name: str):
     timing[name] = timing.get(name, 0.0) + time.perf_counter() - t
 
 
+def _hole_bound(config, cam0, poses, initial_observed) -> list[int]:
+  """Upper bounds of the hole (pixels) each pose of the schedule will inpaint.
+
+  R0's hole at a pose bounds it, but counts again what earlier poses fill. For a pose
+  that is a pure rotation, only rays no earlier frame saw (I0 or an earlier pure-rotation
+  pose, whose lifted pixels cover their whole view) can be holes: that count, grown by
+  the mask dilation plus 2 px for partially covered seams, and by a quarter, is used
+  when smaller. A bound that is too small is never wrong, only slower: `stages.lift`
+  grows the scene (and the stages compile again) when the new Gaussians do not fit.
+  """
+  seen, out = [cam0], []
+  for pose in poses:
+    cam = pose.camera(cam0)
+    r0_hole = int((~initial_observed[pose]).sum())
+    if pose.backward_m:
+      out.append(r0_hole)
+      continue
+    unseen = reproject.unseen_by(seen, cam)
+    grown = np.asarray(masking.dilate(unseen, pixels=int(config.mask.dilate_px) + 2))
+    out.append(min(r0_hole, int(1.25 * grown.sum())))
+    seen.append(cam)
+  return out
+
+
 @dataclasses.dataclass(frozen=True)
 class _Hosts:
   """The run's host-side stages (`fd_jax.backends` protocols) and its predictor."""
@@ -155,6 +186,12 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
     log(f"note: no depth for I0; every pose is a rotation about I0's camera centre, whose "
         f"image does not depend on depth (a homography), so a plane at "
         f"depth.constant={config.depth.constant:g} m is exact here")
+  plane = view.depth is None and config.depth.input_backend in ("auto", "constant")
+  geometry = {"on": True, "off": False, "auto": not plane}[config.optimise.geometry]
+  if not geometry and config.optimise.enabled:
+    log("note: the optimisation fits colours and opacities only (optimise.geometry="
+        f"{config.optimise.geometry}" + (": I0's depth is a plane, not a measurement)"
+                                         if plane else ")"))
   cameras = outputs.write_start(stage, config, view, scene0, prompt)
   # Coverage of R0 at every pose (metrics' "before"); R0's holes bound what the schedule
   # can add, so the scene's capacity is fixed for the run and every stage compiles once.
@@ -163,8 +200,8 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
                       for p in eval_poses}
   b = int(hosts.predict.border)  # R0 keeps a predictor's border band: layers x (H+2b) x (W+2b)
   per_pixel = scene0.capacity // ((view.camera.width + 2 * b) * (view.camera.height + 2 * b))
-  bound = gs.num_valid(scene0) + per_pixel * sum(int((~initial_observed[p]).sum())
-                                                 for p in poses)
+  bound = gs.num_valid(scene0) + per_pixel * sum(
+      _hole_bound(config, view.camera, poses, initial_observed))
   state = stages.start(config, view, scene0, capacity=bound)
   optimising = config.optimise.enabled and config.optimise.iters > 0
   for i, pose in enumerate(poses, start=1):
@@ -182,13 +219,14 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
       log(f"    depth aligned: scale {completed.depth_fit[0]:.4f} "
           f"shift {completed.depth_fit[1]:+.4f}")
     with timed("merge"):
-      state, added = stages.lift(state, hosts.predict, completed, cam, obs.hole)
+      state, added = stages.lift(state, hosts.predict, completed, cam, obs.hole,
+                                 downsample=int(config.predictor.new_view_downsample))
     log(f"    merged {added} new Gaussians -> {gs.num_valid(state.scene)} total")
     if optimising:
       with timed("optimise"):
         state = stages.fit(config, renderer, state, iters=int(config.optimise.iters),
                            key=stages.stream_key(state.key, stages.Stream.OPTIMISE, i),
-                           n_slots=len(poses) + 1, log=log,
+                           n_slots=len(poses) + 1, log=log, geometry=geometry,
                            newest=len(state.frames) - 1 if config.optimise.always_newest else -1)
     outputs.write_step(stage, cameras, i, pose, cam, obs, completed, state.scene)
   if config.optimise.enabled and config.optimise.final_iters > 0:
@@ -196,7 +234,7 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
     with timed("optimise"):
       state = stages.fit(config, renderer, state, iters=int(config.optimise.final_iters),
                          key=stages.stream_key(state.key, stages.Stream.FINAL, 0),
-                         n_slots=len(poses) + 1, log=log,
+                         n_slots=len(poses) + 1, log=log, geometry=geometry,
                          frames_per_iter=int(config.optimise.final_frames_per_iter))
   with timed("outputs"):
     result = outputs.write_final(stage, config, view, poses, eval_poses, state.scene, renderer,

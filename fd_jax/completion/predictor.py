@@ -65,7 +65,16 @@ class GeometricPredictor:
   Std dev across the ray = `scale_factor` * depth / focal (the pixel footprint), along
   the ray `thickness` times that, so surfaces are thin discs facing the camera.
   Colour is the pixel colour (SH DC), opacity constant. The optional second layer sits
-  `second_layer_offset` (relative) behind the first, to fill small disocclusions.
+  `second_layer_offset` (relative) behind the first with its own footprint
+  (`second_layer_scale_factor`, 0 = `scale_factor`) and opacity.
+
+  Sharp in front, smooth behind: a small front footprint makes the render at the
+  input camera nearly exact (a neighbour's alpha at a pixel centre is ~exp(-1/(2 var))),
+  but leaves gaps between pixel centres when the view rotates; a wider second layer
+  behind fills exactly those gaps (it shows only where the front's alpha is low). On
+  real photographs this two-layer R0 alone is within 33-35 dB of the exact homography
+  warp at yaw +-10..30 and 43-49 dB at yaw 0 (docs/results.md), where one layer of any
+  footprint trades one against the other (0.5: 32-35 dB at yaw 0).
   """
 
   scale_factor: float = 0.8
@@ -75,6 +84,7 @@ class GeometricPredictor:
   second_layer: bool = False
   second_layer_offset: float = 0.05
   second_layer_opacity: float = 0.5
+  second_layer_scale_factor: float = 0.0
   border: ClassVar[int] = 0  # one Gaussian per image pixel only
 
   def __call__(self, image, depth, camera) -> gs.GaussianScene:
@@ -86,14 +96,15 @@ class GeometricPredictor:
     rays = pixel_rays(camera)
     quats = _ray_quats(rays)
     focal = 0.5 * (camera.fx + camera.fy)
-    layers = [(depth, self.opacity)]
+    layers = [(depth, self.opacity, self.scale_factor)]
     if self.second_layer:
-      layers.append((depth * (1.0 + self.second_layer_offset), self.second_layer_opacity))
+      layers.append((depth * (1.0 + self.second_layer_offset), self.second_layer_opacity,
+                     self.second_layer_scale_factor or self.scale_factor))
     scenes = []
-    for layer_depth, opacity in layers:
+    for layer_depth, opacity, scale_factor in layers:
       means = (rays * layer_depth[..., None]).reshape(-1, 3)
       # Distance along the ray grows like depth * |ray|; the footprint with it.
-      footprint = self.scale_factor * layer_depth.reshape(-1) / focal
+      footprint = scale_factor * layer_depth.reshape(-1) / focal
       footprint = footprint * jnp.linalg.norm(rays, axis=-1).reshape(-1)
       scales = jnp.stack([footprint, footprint, self.thickness * footprint], -1)
       n = means.shape[0]

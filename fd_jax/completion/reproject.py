@@ -28,7 +28,7 @@ import numpy as np
 from fd_jax.completion import predictor
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["backward_warp", "rotation_homography", "warp_rotation"]
+__all__ = ["backward_warp", "rotation_homography", "warp_rotation", "unseen_by"]
 
 
 def backward_warp(src_image, src_depth, src_cam: camera_lib.Camera, dst_depth,
@@ -122,3 +122,25 @@ def warp_rotation(image: np.ndarray, src_cam: camera_lib.Camera,
   seen = cv2.warpPerspective(inside, h, size, flags=cv2.INTER_NEAREST,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
   return np.clip(warped, 0.0, 1.0), seen
+
+
+def unseen_by(seen_cams, cam: camera_lib.Camera) -> np.ndarray:
+  """Pixels [H, W] bool of `cam` whose rays no camera of `seen_cams` sees (numpy).
+
+  Only for cameras sharing `cam`'s centre (pure rotations), where "seen" does not
+  depend on depth: a pixel's ray is seen by a camera when it lands in front of it and
+  inside its image. The pipeline bounds the Gaussians a schedule can add with it.
+  """
+  v, u = np.meshgrid(np.arange(cam.height) + 0.5, np.arange(cam.width) + 0.5, indexing="ij")
+  rays = np.stack([(u - float(cam.cx)) / float(cam.fx), (v - float(cam.cy)) / float(cam.fy),
+                   np.ones_like(u)], -1)
+  world = rays @ np.asarray(cam.viewmat, np.float64)[:3, :3]  # R^T d, row-wise
+  unseen = np.ones(rays.shape[:2], bool)
+  for c in seen_cams:
+    d = world @ np.asarray(c.viewmat, np.float64)[:3, :3].T
+    z = d[..., 2]
+    zs = np.where(z > 1e-9, z, 1.0)
+    x = float(c.fx) * d[..., 0] / zs + float(c.cx)
+    y = float(c.fy) * d[..., 1] / zs + float(c.cy)
+    unseen &= ~((z > 1e-9) & (x >= 0) & (x <= c.width) & (y >= 0) & (y <= c.height))
+  return unseen

@@ -23,6 +23,7 @@ import enum
 import functools
 from typing import Callable, NamedTuple
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,11 +64,14 @@ def host_seed(key: jax.Array) -> int:
 
 
 class Frame(NamedTuple):
-  """A supervising view: the camera, its image [H, W, 3] (numpy) and its loss weight."""
+  """A supervising view: the camera, its image [H, W, 3] (numpy), its loss weight and,
+  for a lifted view, the centre (x, y) in pixels of the hole it filled (where the
+  optimiser's crops of this frame look; None = anywhere)."""
 
   camera: camera_lib.Camera
   image: np.ndarray
   weight: float
+  focus: tuple[float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +114,8 @@ PREDICTORS: dict[str, Callable] = {
         opacity=c.predictor.opacity, sh_degree=c.predictor.sh_degree,
         second_layer=c.predictor.second_layer,
         second_layer_offset=c.predictor.second_layer_offset,
-        second_layer_opacity=c.predictor.second_layer_opacity),
+        second_layer_opacity=c.predictor.second_layer_opacity,
+        second_layer_scale_factor=c.predictor.second_layer_scale_factor),
     "flash3d": flash3d_checkpoint.predictor_from_config,  # learned; needs predictor.params
 }
 
@@ -221,10 +226,15 @@ _place_jit = jax.jit(_place, static_argnames="border")
 
 
 def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
-         hole: np.ndarray) -> tuple[RunState, int]:
+         hole: np.ndarray, *, downsample: int = 1) -> tuple[RunState, int]:
   """Runs the predictor on the completed view, keeps the Gaussians of `hole` pixels, moves
   them to world space and writes them into free slots of the scene; the completed view
   joins the frames. Returns the new state and the number of Gaussians added.
+
+  `downsample` d > 1 lifts the view at 1/d of its resolution (image area-averaged, depth
+  nearest, a block is a hole when any of its pixels is): d^2 fewer, d times wider
+  Gaussians for inpainted fills, which carry little fine detail. The frame keeps the
+  full-resolution image.
 
   Gaussians of the predictor's `border` band (Flash3D's padding) are dropped: they lie
   outside the new view, where no frame constrains them. The predictor runs its own
@@ -233,16 +243,25 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
   scene capacity. The capacity grows on the host only when the new Gaussians do not fit
   (never with `start`'s bound).
   """
-  new = predict(view.image, view.depth, cam)
+  image, depth, lift_cam, keep = view.image, view.depth, cam, np.asarray(hole)
+  if downsample > 1:
+    size = (max(1, cam.width // downsample), max(1, cam.height // downsample))
+    image = cv2.resize(np.asarray(image, np.float32), size, interpolation=cv2.INTER_AREA)
+    depth = cv2.resize(np.asarray(depth, np.float32), size, interpolation=cv2.INTER_NEAREST)
+    keep = cv2.resize(keep.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
+    lift_cam = camera_lib.resize(cam, *size)
+  new = predict(image, depth, lift_cam)
   b = int(predict.border)
-  added = int(np.asarray(hole).sum()) * (
-      new.capacity // ((hole.shape[0] + 2 * b) * (hole.shape[1] + 2 * b)))
+  added = int(keep.sum()) * (
+      new.capacity // ((keep.shape[0] + 2 * b) * (keep.shape[1] + 2 * b)))
   scene = state.scene
   if gs.num_valid(scene) + added > scene.capacity:
     scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene) + added))
-  scene = _place_jit(scene, new, jnp.asarray(hole), cam, border=b)
-  return dataclasses.replace(state, scene=scene,
-                             frames=state.frames + (Frame(cam, view.image, 1.0),)), added
+  scene = _place_jit(scene, new, jnp.asarray(keep), lift_cam, border=b)
+  ys, xs = np.nonzero(np.asarray(hole))
+  focus = (float(xs.mean()) + 0.5, float(ys.mean()) + 0.5) if xs.size else None
+  return dataclasses.replace(state, scene=scene, frames=state.frames + (
+      Frame(cam, view.image, 1.0, focus),)), added
 
 
 # --- fit -------------------------------------------------------------------------------
@@ -250,28 +269,36 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
 
 def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Array,
         n_slots: int, newest: int = -1, frames_per_iter: int | None = None,
-        log: Callable[[str], None] = lambda m: None) -> RunState:
+        geometry: bool = True, log: Callable[[str], None] = lambda m: None) -> RunState:
   """`iters` Adam steps (one jitted, buffer-donating step each) over the state's frames,
   padded with zero-weight slots to `n_slots` so the program compiles once per run.
+  `geometry=False` freezes means, rotations and scales (learning rate 0): colours and
+  opacities only. Frames over `optimise.crop_pixels` pixels are scored in windows of at most that many
+  (`optimise.crop_size`; a lifted frame's windows contain its hole's centre).
   `newest`: the frame index every sampled batch includes (-1: none)."""
   cams = [f.camera for f in state.frames]
   cap = renderer.capacity(state.scene, cams)
   c0 = cams[0]
   o = config.optimise
+  crop = optimise.crop_size(c0.width, c0.height, int(o.crop_pixels), renderer.tile_size)
   settings = optimise.OptimiseSettings(
-      lrs=(("means", o.lr_means), ("quats", o.lr_quats), ("log_scales", o.lr_log_scales),
-           ("opacity_logits", o.lr_opacity), ("sh", o.lr_sh)),
+      lrs=(("means", o.lr_means * geometry), ("quats", o.lr_quats * geometry),
+           ("log_scales", o.lr_log_scales * geometry), ("opacity_logits", o.lr_opacity),
+           ("sh", o.lr_sh)),
       width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
       frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
-      background=renderer.background)
+      background=renderer.background,
+      crop_width=crop[0], crop_height=crop[1])
   pad = n_slots - len(state.frames)
   first = state.frames[0]
   targets = np.stack([f.image for f in state.frames] + [first.image] * pad)
   views = np.stack([np.asarray(c.viewmat) for c in cams] + [np.asarray(c0.viewmat)] * pad)
   weights = np.array([f.weight for f in state.frames] + [0.0] * pad, np.float32)
+  focus = np.array([f.focus if f.focus is not None else (-1.0, -1.0) for f in state.frames]
+                   + [(-1.0, -1.0)] * pad, np.float32)
   frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights),
-                           jnp.int32(newest))
+                           jnp.int32(newest), jnp.asarray(focus))
   optimiser, step = renderer.optimise_step(settings, c0.K)
   # The step donates its scene buffers; a copy keeps `state` valid for the caller.
   scene = jax.tree_util.tree_map(jnp.copy, state.scene)

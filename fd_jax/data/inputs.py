@@ -1,7 +1,11 @@
 """The input view I0: image, depth, intrinsics and optional ground truth, preprocessed.
 
-  Preprocessing (the published recipe): centre-crop to multiples of `crop_multiple`,
-  resize to the working size (width x height), intrinsics following every step.
+  Preprocessing: centre-crop to multiples of `crop_multiple` (1 = none; the published
+  recipe uses 64), resize to the working size, intrinsics following every step. The
+  working size is `input.width` x `input.height`; 0 (the default) means the image's own
+  size after the crop (one side 0: that side follows the aspect ratio), shrunk so that
+  its longer side is at most `input.max_side` (0 = no cap). The embedded synthetic room
+  has no size of its own: it is rendered at `synthetic_width` x `synthetic_height`.
   Refused with a UserError naming the file: images, depth maps and working sizes under
   `MIN_SIDE_PX` a side, and a resize that changes the cropped image's aspect ratio by
   more than `MAX_ASPECT_CHANGE` (unless `input.allow_aspect_change`); depth values are
@@ -26,8 +30,8 @@ from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth",
-           "check_image_size", "check_working_size", "check_aspect_change", "MIN_SIDE_PX",
-           "MAX_ASPECT_CHANGE"]
+           "check_image_size", "check_working_size", "check_aspect_change", "working_size",
+           "MIN_SIDE_PX", "MAX_ASPECT_CHANGE"]
 
 MIN_SIDE_PX = 32  # Smallest image / depth / working side: 4 tiles of 8 px.
 MAX_ASPECT_CHANGE = 1.5  # Largest stretch of the aspect ratio that resizing may apply.
@@ -50,30 +54,60 @@ def check_image_size(shape, what: str) -> None:
 
 
 def check_working_size(cfg) -> tuple[int, int]:
-  """(width, height) of `config.input`, each an integer of at least MIN_SIDE_PX."""
+  """(width, height) of `config.input` as given: 0 (the image's own) or at least
+  MIN_SIDE_PX; also checks `max_side` and `crop_multiple`."""
   sizes = {}
-  for k in ("width", "height"):
+  for k in ("width", "height", "max_side"):
     v = getattr(cfg, k)
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < MIN_SIDE_PX:
-      raise UserError(f"input.{k}={v!r}: the working size must be at least {MIN_SIDE_PX} px "
-                      "a side")
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or (
+        v != 0 and v < MIN_SIDE_PX):
+      what = "the longest working side" if k == "max_side" else "the working size"
+      raise UserError(f"input.{k}={v!r}: {what} must be 0 (the image's own) or at least "
+                      f"{MIN_SIDE_PX} px")
     sizes[k] = int(v)
   if int(cfg.crop_multiple) < 1:
     raise UserError(f"input.crop_multiple={cfg.crop_multiple} must be 1 or more")
   return sizes["width"], sizes["height"]
 
 
+def working_size(cfg, size) -> tuple[int, int]:
+  """The working (width, height) for an image of `size` = (w, h) before the crop.
+
+  Both `input.width` and `input.height` given: those. Otherwise the cropped image's own
+  size (a single given side sets the scale, the other follows the aspect ratio), then
+  shrunk to `input.max_side` on its longer side when that is smaller (with a note).
+  """
+  width, height = check_working_size(cfg)
+  if width and height:
+    return width, height
+  w, h = _cropped_size(size, int(cfg.crop_multiple))
+  if width or height:
+    s = width / w if width else height / h
+    w, h = max(MIN_SIDE_PX, round(w * s)), max(MIN_SIDE_PX, round(h * s))
+  cap = int(cfg.max_side)
+  if cap and max(w, h) > cap:
+    s = cap / max(w, h)
+    nw, nh = max(MIN_SIDE_PX, round(w * s)), max(MIN_SIDE_PX, round(h * s))
+    print(f"note: the {w}x{h} input is worked on at {nw}x{nh} (input.max_side={cap}; set "
+          "--config.input.max_side=0 for the full size)")
+    w, h = nw, nh
+  return int(w), int(h)
+
+
 def check_aspect_change(size, cfg, what: str) -> None:
   """Refuses resizing a `size` = (w, h) image (after the centre crop) to the working
   size when that stretches its aspect ratio by more than MAX_ASPECT_CHANGE, unless
   `input.allow_aspect_change`."""
+  if not (cfg.width and cfg.height):
+    return  # the working size follows the image's aspect ratio
   w, h = _cropped_size(size, int(cfg.crop_multiple))
-  change = (w / h) / (cfg.width / cfg.height)
+  width, height = cfg.width, cfg.height
+  change = (w / h) / (width / height)
   change = max(change, 1.0 / change)
   if change > MAX_ASPECT_CHANGE and not cfg.allow_aspect_change:
     raise UserError(
         f"{what} is {size[0]}x{size[1]} (cropped to {w}x{h}, aspect {w / h:.3g}); resizing it "
-        f"to the working size {cfg.width}x{cfg.height} (aspect {cfg.width / cfg.height:.3g}) "
+        f"to the working size {width}x{height} (aspect {width / height:.3g}) "
         f"would stretch it {change:.2f}x, over the {MAX_ASPECT_CHANGE}x limit: set "
         "input.width/height to the image's aspect, or input.allow_aspect_change=True")
 
@@ -146,7 +180,8 @@ def _intrinsics(cfg, width: int, height: int):
 
 def _synthetic_input(cfg, poses):
   room = synthetic.make_room(int(cfg.synthetic_seed))
-  cam = synthetic.default_camera(width=cfg.width, height=cfg.height,
+  width, height = working_size(cfg, (int(cfg.synthetic_width), int(cfg.synthetic_height)))
+  cam = synthetic.default_camera(width=width, height=height,
                                  hfov_deg=cfg.synthetic_hfov_deg)
   image, depth = synthetic.render_view(room, cam)
   truth = {p: synthetic.render_view(room, p.camera(cam))[0] for p in poses}
@@ -191,7 +226,8 @@ def _dataset_input(cfg, poses) -> InputView:
     print(f"note: {paths['input']} is {w}x{h}, not {replica.SIZE[0]}x{replica.SIZE[1]}; "
           "scaling the Replica intrinsics to it")
   cam = dataset_camera(cfg, w, h)
-  kw = dict(crop_multiple=cfg.crop_multiple, width=cfg.width, height=cfg.height)
+  width, height = working_size(cfg, (w, h))
+  kw = dict(crop_multiple=cfg.crop_multiple, width=width, height=height)
   image_p, depth_p, cam_p = preprocess(image, depth, cam, **kw)
   truth = {}
   has_gt = os.path.isdir(os.path.join(root, "gt"))
@@ -232,6 +268,7 @@ def load_input(cfg, poses) -> InputView:
   depth = _read_depth(cfg.depth, cfg.depth_png_scale, (h, w))
   fx, fy, cx, cy = _intrinsics(cfg, w, h)
   cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
+  width, height = working_size(cfg, (w, h))
   image, depth, cam = preprocess(image, depth, cam, crop_multiple=cfg.crop_multiple,
-                                 width=cfg.width, height=cfg.height)
+                                 width=width, height=height)
   return InputView(image, depth, cam, cfg.image)
