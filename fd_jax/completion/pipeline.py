@@ -139,26 +139,30 @@ def _timed(timing: dict, name: str):
 
 
 def _hole_bound(config, cam0, poses, initial_observed) -> list[int]:
-  """Upper bounds of the hole (pixels) each pose of the schedule will inpaint.
+  """Upper bounds of the pixels (or, lifted in d x d blocks, the blocks) each pose of the
+  schedule will lift.
 
   R0's hole at a pose bounds it, but counts again what earlier poses fill. For a pose
   that is a pure rotation, only rays no earlier frame saw (I0 or an earlier pure-rotation
   pose, whose lifted pixels cover their whole view) can be holes: that count, grown by
   the mask dilation plus 2 px for partially covered seams, and by a quarter, is used
-  when smaller. A bound that is too small is never wrong, only slower: `stages.lift`
-  grows the scene (and the stages compile again) when the new Gaussians do not fit.
+  when smaller. A d x d block holding a hole pixel lies within d - 1 px of it, so the
+  blocks are at most the hole grown by d - 1 px, over d^2. A bound that is too small is
+  never wrong, only slower: `stages.lift` grows the scene (and the stages compile again)
+  when the new Gaussians do not fit.
   """
+  d = int(config.predictor.new_view_downsample)
   seen, out = [cam0], []
   for pose in poses:
     cam = pose.camera(cam0)
-    r0_hole = int((~initial_observed[pose]).sum())
-    if pose.backward_m:
-      out.append(r0_hole)
-      continue
-    unseen = reproject.unseen_by(seen, cam)
-    grown = np.asarray(masking.dilate(unseen, pixels=int(config.mask.dilate_px) + 2))
-    out.append(min(r0_hole, int(1.25 * grown.sum())))
-    seen.append(cam)
+    hole = np.asarray(masking.dilate(~initial_observed[pose], pixels=d - 1))
+    count = int(hole.sum())
+    if not pose.backward_m:
+      unseen = reproject.unseen_by(seen, cam)
+      grown = masking.dilate(unseen, pixels=int(config.mask.dilate_px) + 2 + d - 1)
+      count = min(count, int(1.25 * np.asarray(grown).sum()))
+      seen.append(cam)
+    out.append(-(-count // (d * d)))
   return out
 
 
@@ -192,12 +196,14 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
     log("note: the optimisation fits colours and opacities only (optimise.geometry="
         f"{config.optimise.geometry}" + (": I0's depth is a plane, not a measurement)"
                                          if plane else ")"))
-  cameras = outputs.write_start(stage, config, view, scene0, prompt)
+  with timed("outputs"):
+    cameras = outputs.write_start(stage, config, view, scene0, prompt)
   # Coverage of R0 at every pose (metrics' "before"); R0's holes bound what the schedule
   # can add, so the scene's capacity is fixed for the run and every stage compiles once.
-  initial_observed = {p: masking.coverage_mask(renderer(scene0, p.camera(view.camera)).alpha,
-                                               threshold=config.mask.alpha_threshold)
-                      for p in eval_poses}
+  with timed("render"):
+    initial_observed = {p: masking.coverage_mask(renderer(scene0, p.camera(view.camera)).alpha,
+                                                 threshold=config.mask.alpha_threshold)
+                        for p in eval_poses}
   b = int(hosts.predict.border)  # R0 keeps a predictor's border band: layers x (H+2b) x (W+2b)
   per_pixel = scene0.capacity // ((view.camera.width + 2 * b) * (view.camera.height + 2 * b))
   bound = gs.num_valid(scene0) + per_pixel * sum(
@@ -228,7 +234,8 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
                            key=stages.stream_key(state.key, stages.Stream.OPTIMISE, i),
                            n_slots=len(poses) + 1, log=log, geometry=geometry,
                            newest=len(state.frames) - 1 if config.optimise.always_newest else -1)
-    outputs.write_step(stage, cameras, i, pose, cam, obs, completed, state.scene)
+    with timed("outputs"):
+      outputs.write_step(stage, cameras, i, pose, cam, obs, completed, state.scene)
   if config.optimise.enabled and config.optimise.final_iters > 0:
     log(f"final optimisation over all {len(state.frames)} frames")
     with timed("optimise"):
