@@ -1,7 +1,7 @@
 """Fidelity on real photographs: the completed scene at yaw vs the exact homography warp.
 
 Usage:  python benchmarks/fidelity_bench.py [--photos astronaut,chelsea] [--max-side 0]
-            [--config.x=y ...as key=value pairs after --set]
+            [--size 1200x680] [--r0] [--set optimise.iters=5 ...]
 
 For each scikit-image photograph (real photographs that ship with the package): the
 default pipeline at the photo's own resolution (or capped to `--max-side`), 70 degree
@@ -15,6 +15,7 @@ photo: size, wall time, PSNR per angle.
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import sys
 import tempfile
@@ -27,7 +28,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
-from fd_jax.completion import pipeline, reproject  # pylint: disable=wrong-import-position
+from fd_jax.completion import pipeline, reproject, schedule, stages  # pylint: disable=wrong-import-position
+from fd_jax.data import inputs  # pylint: disable=wrong-import-position
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
 from fd_jax.data import io as io_lib  # pylint: disable=wrong-import-position
 from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
@@ -40,6 +42,18 @@ def photo(name: str) -> np.ndarray:
   from skimage import data  # pylint: disable=import-outside-toplevel
   image = data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(data, name)()
   return np.asarray(image[..., :3], np.float32) / 255.0
+
+
+def resized(image: np.ndarray, width: int, height: int) -> np.ndarray:
+  """`image` centre-cropped to the aspect width:height, resized (bicubic) to that size."""
+  h, w = image.shape[:2]
+  if w * height > h * width:
+    cw, ch = round(h * width / height), h
+  else:
+    cw, ch = w, round(w * height / width)
+  top, left = (h - ch) // 2, (w - cw) // 2
+  crop = image[top:top + ch, left:left + cw]
+  return np.clip(cv2.resize(crop, (width, height), interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
 
 
 def fidelity(scene, view, config) -> list[float]:
@@ -60,7 +74,15 @@ def fidelity(scene, view, config) -> list[float]:
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--photos", default=",".join(PHOTOS))
-  parser.add_argument("--max-side", type=int, default=0, help="cap the longer side (0: none)")
+  parser.add_argument("--max-side", type=int, default=0,
+                      help="input.max_side: cap the longer side (0: none)")
+  parser.add_argument("--size", default="", metavar="WxH",
+                      help="centre-crop each photo to this aspect and resize it (bicubic) to "
+                           "this size first, e.g. 1200x680 for a timing at Replica's size")
+  parser.add_argument("--r0", action="store_true",
+                      help="score the input-only scene R0 (no loop, no optimisation)")
+  parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                      help="config overrides, e.g. optimise.iters=5")
   args = parser.parse_args()
   names = [p.strip() for p in args.photos.split(",") if p.strip()]
   unknown = sorted(set(names) - set(PHOTOS))
@@ -71,20 +93,32 @@ def main():
   with tempfile.TemporaryDirectory() as tmp:
     for name in names:
       image = photo(name)
-      h, w = image.shape[:2]
-      if args.max_side and max(h, w) > args.max_side:
-        s = args.max_side / max(h, w)
-        w, h = int(round(w * s)), int(round(h * s))
+      if args.size:
+        image = resized(image, *(int(v) for v in args.size.lower().split("x")))
       path = os.path.join(tmp, f"{name}.png")
       io_lib.save_png(path, image)
-      c = default.get_config()
+      c = default.get_config()  # width = height = 0: the photo's own size
       c.input.image, c.input.hfov_deg = path, 70.0
-      c.input.width, c.input.height, c.input.crop_multiple = w, h, 1
+      c.input.max_side = args.max_side
       c.output.turntable = False
+      for item in args.set:
+        key, value = item.split("=", 1)
+        try:
+          value = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+          pass  # a plain string
+        c.update_from_flattened_dict({key: value})
       t = time.perf_counter()
-      done = pipeline.complete(c, os.path.join(tmp, f"run_{name}"))
+      if args.r0:
+        poses = schedule.evaluation_poses(schedule.poses_from_config(c.schedule))
+        view = inputs.load_input(c.input, poses)
+        scene, _ = stages.initial_scene(c, view, stages.make_predictor(c))
+      else:
+        done = pipeline.complete(c, os.path.join(tmp, f"run_{name}"))
+        scene, view = done.scene, done.view
       seconds = time.perf_counter() - t
-      row = fidelity(done.scene, done.view, c)
+      row = fidelity(scene, view, c)
+      h, w = view.image.shape[:2]
       print(f"| {name} | {w}x{h} | {seconds:.0f} | " + " | ".join(f"{p:.2f}" for p in row)
             + " |", flush=True)
 

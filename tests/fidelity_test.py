@@ -1,0 +1,68 @@
+"""Fidelity on real photographs at their own resolution (issue #13, item 3).
+
+scikit-image ships real photographs. With assumed intrinsics (70 degree horizontal field
+of view) and no depth (a pure-rotation schedule places I0 on a plane, which is exact
+there: a rotation about the camera centre is the homography K R K^-1 whatever the
+depth), the completed scene rendered at yaw +-10, +-20, +-30 must match
+`cv2.warpPerspective(I0, K R K^-1)` (bicubic) on the pixels I0 covers, eroded 3 px, to
+>= 33 dB PSNR, and I0 itself at yaw 0 to >= 38 dB. The table of measured values is in
+docs/results.md (`python benchmarks/fidelity_bench.py`).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("skimage", reason="needs scikit-image (the `test` extra)")
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
+import fidelity_bench  # pylint: disable=wrong-import-position
+
+from configs import default  # pylint: disable=wrong-import-position
+from fd_jax.completion import pipeline, stages  # pylint: disable=wrong-import-position
+from fd_jax.completion import schedule  # pylint: disable=wrong-import-position
+from fd_jax.data import inputs, io  # pylint: disable=wrong-import-position
+
+ROTATED_DB, INPUT_DB = 33.0, 38.0
+
+
+def _config(tmp_path, name):
+  image = fidelity_bench.photo(name)
+  path = str(tmp_path / f"{name}.png")
+  io.save_png(path, image)
+  c = default.get_config()  # the photo's own size: width = height = 0
+  c.input.image, c.input.hfov_deg = path, 70.0
+  c.output.turntable = False
+  return c, image.shape[:2]
+
+
+def _check(psnrs, name):
+  for angle, p in zip(fidelity_bench.ANGLES, psnrs):
+    need = INPUT_DB if angle == 0 else ROTATED_DB
+    assert p >= need, f"{name} at yaw {angle:+.0f}: {p:.2f} dB < {need} dB ({psnrs})"
+
+
+def test_the_input_scene_alone_is_exact_where_the_input_saw(tmp_path):
+  """R0 (two Gaussians per pixel, sharp in front, wider behind) needs no optimisation to
+  reproduce the exact homography warp of a real photograph."""
+  c, shape = _config(tmp_path, "astronaut")
+  poses = schedule.evaluation_poses(schedule.poses_from_config(c.schedule), backward_m=0.0)
+  view = inputs.load_input(c.input, poses)
+  assert view.image.shape[:2] == shape  # native size: 512x512
+  scene0, depth0 = stages.initial_scene(c, view, stages.make_predictor(c))
+  assert np.all(depth0 == c.depth.constant)  # no depth given: a plane
+  _check(fidelity_bench.fidelity(scene0, view, c), "astronaut R0")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", fidelity_bench.PHOTOS)
+def test_completed_photographs_match_the_exact_warp(tmp_path, name):
+  """The default pipeline (six poses, Telea, merge optimisation) at the native size."""
+  c, shape = _config(tmp_path, name)
+  done = pipeline.complete(c, str(tmp_path / "run"))
+  assert done.view.image.shape[:2] == shape
+  _check(fidelity_bench.fidelity(done.scene, done.view, c), name)
