@@ -28,7 +28,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
-from fd_jax.completion import pipeline, reproject, schedule, stages  # pylint: disable=wrong-import-position
+from fd_jax.completion import (  # pylint: disable=wrong-import-position
+    pipeline, reproject, schedule, stages)
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
 from fd_jax.data import io as io_lib  # pylint: disable=wrong-import-position

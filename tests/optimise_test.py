@@ -322,7 +322,8 @@ def test_crop_origins_are_on_the_tile_grid_and_contain_the_focus():
       tile_capacity=32, max_intersections=4096), 2), width=1200, height=680, crop_width=416,
       crop_height=232)
   focus = jnp.array([[1100.5, 300.5], [-1.0, -1.0]] * 200)
-  o = np.asarray(optimise._crop_origins(jax.random.key(3), focus, settings))  # pylint: disable=protected-access
+  origins = optimise._crop_origins  # pylint: disable=protected-access
+  o = np.asarray(origins(jax.random.key(3), focus, settings))
   assert (o % 8 == 0).all() and (o >= 0).all()
   assert (o[:, 0] <= 1200 - 416).all() and (o[:, 1] <= 680 - 232).all()
   f = o[0::2]

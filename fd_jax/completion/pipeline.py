@@ -67,8 +67,9 @@ def validate_config(config) -> None:
     raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
                     "use mp4 or gif")
   inputs.check_working_size(config.input)
-  for name, value, low in (("predictor.new_view_downsample", config.predictor.new_view_downsample, 1),
-                           ("optimise.crop_pixels", config.optimise.crop_pixels, 0)):
+  for name, value, low in (
+      ("predictor.new_view_downsample", config.predictor.new_view_downsample, 1),
+      ("optimise.crop_pixels", config.optimise.crop_pixels, 0)):
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
       raise UserError(f"{name}={value!r} must be an integer of at least {low}")
 

@@ -273,8 +273,9 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   """`iters` Adam steps (one jitted, buffer-donating step each) over the state's frames,
   padded with zero-weight slots to `n_slots` so the program compiles once per run.
   `geometry=False` freezes means, rotations and scales (learning rate 0): colours and
-  opacities only. Frames over `optimise.crop_pixels` pixels are scored in windows of at most that many
-  (`optimise.crop_size`; a lifted frame's windows contain its hole's centre).
+  opacities only. Frames over `optimise.crop_pixels` pixels are scored in windows of at
+  most that many (`optimise.crop_size`; a lifted frame's windows contain its hole's
+  centre).
   `newest`: the frame index every sampled batch includes (-1: none)."""
   cams = [f.camera for f in state.frames]
   cap = renderer.capacity(state.scene, cams)
