@@ -72,9 +72,10 @@ class GeometricPredictor:
   input camera nearly exact (a neighbour's alpha at a pixel centre is ~exp(-1/(2 var))),
   but leaves gaps between pixel centres when the view rotates; a wider second layer
   behind fills exactly those gaps (it shows only where the front's alpha is low). On
-  real photographs this two-layer R0 alone is within 33-35 dB of the exact homography
-  warp at yaw +-10..30 and 43-49 dB at yaw 0 (docs/results.md), where one layer of any
-  footprint trades one against the other (0.5: 32-35 dB at yaw 0).
+  real photographs (astronaut, chelsea) this two-layer R0 alone matches the exact
+  homography warp to 34-39 dB at yaw +-10..30 and 43-49 dB at yaw 0 (docs/results.md),
+  where one layer of any footprint trades one against the other (0.5 on chelsea: 32-33
+  dB rotated, 35 dB at yaw 0).
   """
 
   scale_factor: float = 0.8

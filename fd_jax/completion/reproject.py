@@ -131,9 +131,7 @@ def unseen_by(seen_cams, cam: camera_lib.Camera) -> np.ndarray:
   depend on depth: a pixel's ray is seen by a camera when it lands in front of it and
   inside its image. The pipeline bounds the Gaussians a schedule can add with it.
   """
-  v, u = np.meshgrid(np.arange(cam.height) + 0.5, np.arange(cam.width) + 0.5, indexing="ij")
-  rays = np.stack([(u - float(cam.cx)) / float(cam.fx), (v - float(cam.cy)) / float(cam.fy),
-                   np.ones_like(u)], -1)
+  rays = np.asarray(predictor.pixel_rays(cam), np.float64)  # [H, W, 3]
   world = rays @ np.asarray(cam.viewmat, np.float64)[:3, :3]  # R^T d, row-wise
   unseen = np.ones(rays.shape[:2], bool)
   for c in seen_cams:

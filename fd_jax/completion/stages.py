@@ -243,7 +243,8 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
   scene capacity. The capacity grows on the host only when the new Gaussians do not fit
   (never with `start`'s bound).
   """
-  image, depth, lift_cam, keep = view.image, view.depth, cam, np.asarray(hole)
+  hole = np.asarray(hole)
+  image, depth, lift_cam, keep = view.image, view.depth, cam, hole
   if downsample > 1:
     size = (max(1, cam.width // downsample), max(1, cam.height // downsample))
     image = cv2.resize(np.asarray(image, np.float32), size, interpolation=cv2.INTER_AREA)
@@ -258,7 +259,7 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
   if gs.num_valid(scene) + added > scene.capacity:
     scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene) + added))
   scene = _place_jit(scene, new, jnp.asarray(keep), lift_cam, border=b)
-  ys, xs = np.nonzero(np.asarray(hole))
+  ys, xs = np.nonzero(hole)
   focus = (float(xs.mean()) + 0.5, float(ys.mean()) + 0.5) if xs.size else None
   return dataclasses.replace(state, scene=scene, frames=state.frames + (
       Frame(cam, view.image, 1.0, focus),)), added

@@ -101,13 +101,12 @@ def check_aspect_change(size, cfg, what: str) -> None:
   if not (cfg.width and cfg.height):
     return  # the working size follows the image's aspect ratio
   w, h = _cropped_size(size, int(cfg.crop_multiple))
-  width, height = cfg.width, cfg.height
-  change = (w / h) / (width / height)
+  change = (w / h) / (cfg.width / cfg.height)
   change = max(change, 1.0 / change)
   if change > MAX_ASPECT_CHANGE and not cfg.allow_aspect_change:
     raise UserError(
         f"{what} is {size[0]}x{size[1]} (cropped to {w}x{h}, aspect {w / h:.3g}); resizing it "
-        f"to the working size {width}x{height} (aspect {width / height:.3g}) "
+        f"to the working size {cfg.width}x{cfg.height} (aspect {cfg.width / cfg.height:.3g}) "
         f"would stretch it {change:.2f}x, over the {MAX_ASPECT_CHANGE}x limit: set "
         "input.width/height to the image's aspect, or input.allow_aspect_change=True")
 

@@ -123,6 +123,8 @@ def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: 
   ty = zs * jnp.clip(y / zs, -lim_y_neg, lim_y_pos)
 
   # Sigma2d = J W R S (J W R S)^T: the 2x3 factor T = J W R S, then its Gram matrix.
+  # R is written out rather than sliced from gs.quat_to_rotmat: the stacked [N, 3, 3]
+  # and its transpose in the backward cost ~1.7x the projection's forward + backward.
   qw, qx, qy, qz = jnp.moveaxis(gs.normalize_quats(quats), -1, 0)
   r = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
