@@ -460,3 +460,105 @@ def test_plan_capacity_matches_the_rasterizer_counts():
                  max_intersections=cap.max_intersections)
   assert cap.max_intersections == rast._round_up(int(out.num_intersections) + 1, 4096)
   assert cap.tile_capacity == rast._round_up(int(out.max_tile_load) + 1, 32)
+
+
+def _touching(s, width, height, K=None):
+  """Gaussians of `s` that touch a width x height image through K (default s["K"])."""
+  args = [jnp.asarray(s[k], jnp.float32) for k in ("means", "quats", "scales", "opacities",
+                                                    "viewmat")]
+  p = rast.project(*args, jnp.asarray(s["K"] if K is None else K, jnp.float32), width=width,
+                   height=height)
+  return int(jnp.sum(rast._tile_ranges(p, width, height, 8)[2] > 0))
+
+
+def test_max_visible_gives_the_same_image_and_gradients():
+  # Spread wide so that most Gaussians miss the image: the compacted path sorts only
+  # the rest, and must give the same lists, hence the same image and gradients.
+  s = random_scene(11, 400, 32, 24)
+  s["means"][:, :2] *= 3.0
+  vis = _touching(s, 32, 24)
+  assert 20 < vis < 200
+  kw = dict(tile_capacity=256, max_intersections=8192)
+  full = run_fast(s, 32, 24, **kw)
+  cut = run_fast(s, 32, 24, max_visible=vis, **kw)
+  for name in ("rgb", "alpha", "depth", "num_intersections", "max_tile_load", "overflow"):
+    np.testing.assert_array_equal(np.asarray(getattr(cut, name)),
+                                  np.asarray(getattr(full, name)), err_msg=name)
+  args = [jnp.asarray(s[k], jnp.float32) for k in
+          ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")]
+
+  def loss(max_visible, *a):
+    return jnp.sum(rast.rasterize(*a, width=32, height=24, max_visible=max_visible,
+                                  **kw).rgb * jnp.linspace(0.5, 1.5, 3))
+  g_full = jax.jit(jax.grad(functools.partial(loss, None), argnums=(0, 1, 2, 3, 4)))(*args)
+  g_cut = jax.jit(jax.grad(functools.partial(loss, vis), argnums=(0, 1, 2, 3, 4)))(*args)
+  for a, b in zip(g_cut, g_full):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+  # Too small a max_visible drops the last Gaussians' intersections, counted.
+  short = run_fast(s, 32, 24, max_visible=vis - 10, **kw)
+  assert int(short.overflow) > 0
+  assert int(short.num_intersections) == int(full.num_intersections)
+
+
+def test_plan_capacity_counts_visible_gaussians():
+  s = random_scene(12, 300, 40, 24)
+  s["means"][:, :2] *= 2.0
+  args = [np.asarray(s[k], np.float32) for k in
+          ("means", "quats", "scales", "opacities", "viewmat", "K")]
+  cap = rast.plan_capacity(*args, width=40, height=24)
+  assert cap.max_visible == rast._round_up(_touching(s, 40, 24) + 1, 4096)
+
+
+def test_window_plan_bounds_every_tile_aligned_window():
+  width, height, cw, ch = 64, 48, 29, 20  # windows of 4 x 3 tiles, the last ones partial
+  s = random_scene(13, 300, width, height, scale_range=(0.03, 0.3))
+  args = [jnp.asarray(s[k], jnp.float32) for k in
+          ("means", "quats", "scales", "opacities", "viewmat", "K")]
+  proj = rast.project(*args, width=width, height=height)
+  bound = [int(v) for v in rast._count_stats(proj, width, height, 8, (cw, ch))]
+  frame = [int(v) for v in rast._count_stats(proj, width, height, 8)]
+  worst = [0, 0, 0]
+  for oy in range(0, height - ch + 1, 8):
+    for ox in range(0, width - cw + 1, 8):
+      K = np.array(s["K"], np.float32)
+      K[0, 2] -= ox
+      K[1, 2] -= oy
+      p = rast.project(*args[:5], jnp.asarray(K), width=cw, height=ch)
+      worst = [max(w, int(v)) for w, v in zip(worst, rast._count_stats(p, cw, ch, 8))]
+  assert all(b >= w for b, w in zip(bound, worst)), (bound, worst)
+  assert bound[0] < frame[0] and bound[2] < frame[2]  # tighter than the whole frame's
+  # Loose by what partial tiles and shared Gaussians add, not by much.
+  assert bound[0] <= 1.5 * worst[0] and bound[2] <= 1.5 * worst[2], (bound, worst)
+
+
+def test_grouped_compositing_matches_reference_and_gradients(monkeypatch):
+  """Images of more than GROUP_TILES tiles composite in load-sorted groups, one loop
+  each (GROUP_TILES is 4 here: 5 x 4 = 20 tiles, 5 groups of very different loads)."""
+  monkeypatch.setattr(rast, "GROUP_TILES", 4)
+  _jitted_rasterize.cache_clear()
+  try:
+    s = edge_case_scene(40, 30)
+    assert_matches_reference(run_fast(s, 40, 30, background=BG),
+                             run_reference(s, 40, 30, background=BG))
+  finally:
+    _jitted_rasterize.cache_clear()  # the other tests' compiled functions: one group
+  params, viewmat, K, width, height = tiny_smooth_scene(1)  # 3 x 2 tiles of 4 px
+  monkeypatch.setattr(rast, "GROUP_TILES", 2)
+  rng = np.random.default_rng(1)
+  w_rgb, w_alpha = rng.normal(size=(height, width, 3)), rng.normal(size=(height, width))
+  with jax.enable_x64(True):
+    kw = dict(width=width, height=height, sh_degree=1, background=BG, tile_size=4,
+              tile_capacity=8, max_intersections=256)
+
+    def loss(means, quats, scales, opacities, colors):
+      out = rast.rasterize(means, quats, scales, opacities, colors, viewmat, K, **kw)
+      return jnp.sum(out.rgb * w_rgb) + jnp.sum(out.alpha * w_alpha)
+
+    args = [jnp.asarray(p, jnp.float64) for p in params]
+    jtu.check_grads(jax.jit(loss), args, order=1, modes=["rev"], atol=1e-5, rtol=1e-5,
+                    eps=1e-6)
+    grouped = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3, 4)))(*args)
+    monkeypatch.setattr(rast, "GROUP_TILES", 1000)
+    single = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3, 4)))(*args)
+    for a, b in zip(grouped, single):
+      np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)

@@ -19,8 +19,10 @@ Pipeline (all static shapes, one compile per shape and capacity):
      its half extent is sqrt(2 log(255 o) Sigma2d_xx) (at most the 3.33-sigma box).
   2. `bin_gaussians`: one intersection per (Gaussian, touched tile), at most
      `max_intersections`; sorted by (tile, depth rank), depth ranks from a stable
-     sort of camera z. Each tile takes its first `tile_capacity` entries. Dropped
-     intersections (either capacity) are counted and returned, never silent.
+     sort of camera z. Each tile takes its first `tile_capacity` entries. With
+     `max_visible` < N only the Gaussians that touch the image (at most that many, in
+     index order) enter the sort. Dropped intersections (any capacity) are counted and
+     returned, never silent.
   3. `_composite`: front-to-back compositing of all tiles in lock step, one Gaussian
      per loop step, with the 3DGS rules: skip q < 0 or alpha < 1/255,
      alpha = min(0.99, o exp(-q)), stop before the Gaussian that makes
@@ -74,6 +76,7 @@ FOV_CLAMP = 1.3  # tx/z, ty/z are clamped to 1.3x the half field of view.
 NUM_ATTRS = 10  # Per-intersection attributes: mx, my, conic a b c, opacity, rgb, z.
 DEFAULT_TILE_SIZE = 8
 UNROLL = 4  # Gaussian slots composited per loop iteration; tile capacities are multiples.
+GROUP_TILES = 128  # Tiles per compositing loop; larger images run one loop per group.
 
 
 class RasterOutput(NamedTuple):
@@ -96,6 +99,7 @@ class Projected(NamedTuple):
 class Capacity(NamedTuple):
   max_intersections: int
   tile_capacity: int
+  max_visible: int = 0  # Gaussians that touch the image; 0 = no limit (all N)
 
 
 def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
@@ -183,25 +187,59 @@ def _tile_ranges(proj: Projected, width: int, height: int, tile_size: int):
   return t0, span, counts
 
 
-def _count_stats(proj, width, height, tile_size):
-  """(total intersections, max per-tile load), both int32 scalars."""
+def _window_tiles(width, height, tile_size, window):
+  """(window width, height in tiles; largest origin x, y in tiles) of the tile-aligned
+  windows of size `window` = (w, h) pixels inside a width x height frame."""
+  cw, ch = window
+  return (-(-cw // tile_size), -(-ch // tile_size),
+          max((width - cw) // tile_size, 0), max((height - ch) // tile_size, 0))
+
+
+def _count_stats(proj, width, height, tile_size, window=None):
+  """(intersections, max per-tile load, Gaussians touching the image), int32 scalars.
+
+  With `window` = (w, h): the maxima over every tile-aligned w x h window of the frame
+  (the windows `fd_jax.completion.optimise` renders), as upper bounds: a window's
+  intersections are at most the sum of its tiles' loads, and a Gaussian can touch it
+  only if its tile rectangle meets the window's.
+  """
   ntx, nty = _tile_grid(width, height, tile_size)
   t0, span, counts = _tile_ranges(proj, width, height, tile_size)
-  # Per-tile load via a 2D difference array over the tile rectangles.
-  diff = jnp.zeros((nty + 1, ntx + 1), jnp.int32)
   on = (counts > 0).astype(jnp.int32)
-  x0, y0 = jnp.clip(t0[:, 0], 0, ntx), jnp.clip(t0[:, 1], 0, nty)
-  x1, y1 = jnp.clip(t0[:, 0] + span[:, 0], 0, ntx), jnp.clip(t0[:, 1] + span[:, 1], 0, nty)
-  diff = diff.at[y0, x0].add(on).at[y0, x1].add(-on).at[y1, x0].add(-on).at[y1, x1].add(on)
-  load = jnp.cumsum(jnp.cumsum(diff, 0), 1)[:nty, :ntx]
-  return jnp.sum(counts), jnp.max(load)
+
+  def rect_sum(x0, y0, x1, y1, nx, ny):
+    """Per cell of an ny x nx grid: how many of the [x0, x1) x [y0, y1) rectangles hold
+    it (a 2D difference array)."""
+    x0, x1 = jnp.clip(x0, 0, nx), jnp.clip(x1, 0, nx)
+    y0, y1 = jnp.clip(y0, 0, ny), jnp.clip(y1, 0, ny)
+    diff = jnp.zeros((ny + 1, nx + 1), jnp.int32)
+    diff = diff.at[y0, x0].add(on).at[y0, x1].add(-on).at[y1, x0].add(-on).at[y1, x1].add(on)
+    return jnp.cumsum(jnp.cumsum(diff, 0), 1)[:ny, :nx]
+
+  x0, y0 = t0[:, 0], t0[:, 1]
+  x1, y1 = x0 + span[:, 0], y0 + span[:, 1]
+  load = rect_sum(x0, y0, x1, y1, ntx, nty)
+  if window is None:
+    return jnp.sum(counts), jnp.max(load), jnp.sum(on)
+  wx, wy, ox, oy = _window_tiles(width, height, tile_size, window)
+  # Intersections: the largest sum of loads over a wx x wy block (summed-area table).
+  sat = jnp.pad(jnp.cumsum(jnp.cumsum(load, 0), 1), ((1, 0), (1, 0)))
+  bx, by = min(wx, ntx), min(wy, nty)
+  block = (sat[by:by + oy + 1, bx:bx + ox + 1] - sat[:oy + 1, bx:bx + ox + 1]
+           - sat[by:by + oy + 1, :ox + 1] + sat[:oy + 1, :ox + 1])
+  # Touching: the window at origin o meets [x0, x1) iff x0 - wx < o < x1.
+  touch = rect_sum(x0 - wx + 1, y0 - wy + 1, x1, y1, ox + 1, oy + 1)
+  return jnp.max(block), jnp.max(load), jnp.max(touch)
 
 
 def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersections: int,
-         tile_capacity: int):
+         tile_capacity: int, max_visible: int | None = None):
   """Sorted per-tile Gaussian lists.
 
-  `tile_capacity` must be a multiple of UNROLL.
+  `tile_capacity` must be a multiple of UNROLL. With `max_visible` < N, the Gaussians
+  that touch the image (in index order, at most `max_visible`) are gathered first, so
+  the depth sort and the intersection list see only them (a window of a large scene:
+  ~13 % of 1.6 M Gaussians); the lists are the same as without it.
   Returns gauss_idx [C, T] int32 (N marks an empty slot), the kept load per tile [T],
   the overflow count, the intersections needed and the largest load needed.
   """
@@ -210,25 +248,37 @@ def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersect
   n_tiles = ntx * nty
   t0, span, counts = _tile_ranges(proj, width, height, tile_size)
   total = jnp.sum(counts)
+  z = jax.lax.stop_gradient(proj.depth)
+  if max_visible and max_visible < n:
+    # Index order is kept, so the stable depth sort below breaks ties as without it.
+    (ids,) = jnp.nonzero(counts > 0, size=max_visible, fill_value=n)
+    ids = ids.astype(jnp.int32)
+    real = ids < n
+    safe = jnp.minimum(ids, n - 1)
+    t0, span, z = t0[safe], span[safe], z[safe]
+    counts = jnp.where(real, counts[safe], 0)
+  else:
+    ids = jnp.arange(n, dtype=jnp.int32)
+  m = ids.shape[0]
+  kept = jnp.sum(counts)  # total minus what max_visible dropped
   ends = jnp.cumsum(counts)
   starts = ends - counts
   j = jnp.arange(max_intersections, dtype=jnp.int32)
-  g = jnp.repeat(jnp.arange(n, dtype=jnp.int32), counts, total_repeat_length=max_intersections)
-  used = j < total
+  g = jnp.repeat(jnp.arange(m, dtype=jnp.int32), counts, total_repeat_length=max_intersections)
+  used = j < kept
   local = j - starts[g]
   wx = jnp.maximum(span[g, 0], 1)
   tile = (t0[g, 1] + local // wx) * ntx + (t0[g, 0] + local % wx)
-  z = jax.lax.stop_gradient(proj.depth)
-  order = jnp.argsort(jnp.where(proj.visible, z, jnp.inf), stable=True).astype(jnp.int32)
-  rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
-  if n_tiles * n + 1 < 2**31:
-    key = jnp.where(used, tile * n + rank[g], n_tiles * n)
+  order = jnp.argsort(jnp.where(counts > 0, z, jnp.inf), stable=True).astype(jnp.int32)
+  rank = jnp.zeros((m,), jnp.int32).at[order].set(jnp.arange(m, dtype=jnp.int32))
+  if n_tiles * m + 1 < 2**31:
+    key = jnp.where(used, tile * m + rank[g], n_tiles * m)
     key = jnp.sort(key)
-    tile_sorted, gauss_sorted = key // n, order[key % n]
+    tile_sorted, gauss_sorted = key // m, ids[order[key % m]]
   else:  # Too many (tile, rank) pairs for one int32 key: sort on two keys.
     tile = jnp.where(used, tile, n_tiles)
     tile_sorted, rank_sorted = jax.lax.sort((tile, rank[g]), num_keys=2)
-    gauss_sorted = order[jnp.minimum(rank_sorted, n - 1)]
+    gauss_sorted = ids[order[jnp.minimum(rank_sorted, m - 1)]]
   tile_ids = jnp.arange(n_tiles, dtype=jnp.int32)
   tile_start = jnp.searchsorted(tile_sorted, tile_ids, side="left").astype(jnp.int32)
   tile_end = jnp.searchsorted(tile_sorted, tile_ids, side="right").astype(jnp.int32)
@@ -238,7 +288,7 @@ def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersect
   taken = slot < load[None, :]
   gauss_idx = jnp.where(taken, gauss_sorted[jnp.minimum(pos, max_intersections - 1)], n)
   dropped_tile = jnp.sum(jnp.maximum(load - tile_capacity, 0))
-  overflow = dropped_tile + jnp.maximum(total - max_intersections, 0)
+  overflow = dropped_tile + jnp.maximum(kept - max_intersections, 0) + (total - kept)
   return (gauss_idx, jnp.minimum(load, tile_capacity), overflow.astype(jnp.int32), total,
           jnp.max(load))
 
@@ -326,7 +376,13 @@ def _composite_fwd(attrs, pix, loads):
 
 
 def _composite_bwd(res, cotangents):
-  attrs, pix, loads, (acc_rgb, acc_z, t_final) = res
+  attrs, pix, loads, out = res
+  return _backward_loop(attrs, pix, loads, out, cotangents), None, None
+
+
+def _backward_loop(attrs, pix, loads, out, cotangents):
+  """The cotangent of attrs [C, T, 10] (the forward replayed with suffix sums)."""
+  acc_rgb, acc_z, t_final = out
   g_rgb, g_z, g_t = cotangents
   n_tiles, n_pix = pix.shape[:2]
   dtype = attrs.dtype
@@ -376,11 +432,55 @@ def _composite_bwd(res, cotangents):
 
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
           jnp.zeros((n_tiles, n_pix), bool), jnp.zeros_like(attrs))
-  grads = jax.lax.while_loop(cond, body, init)[-1]
-  return grads, None, None
+  return jax.lax.while_loop(cond, body, init)[-1]
 
 
 _composite.defvjp(_composite_fwd, _composite_bwd)
+
+
+@jax.custom_vjp
+def _composite_groups(attrs, pix, loads):
+  """`_composite` of each group: attrs [G, C, Tg, 10], pix [G, Tg, P, 2], loads [G, Tg];
+  one loop per group, forward and backward (a VJP of its own, so no scan autodiff)."""
+  return jax.lax.map(lambda x: _forward_loop(*x), (attrs, pix, loads))
+
+
+def _composite_groups_fwd(attrs, pix, loads):
+  out = _composite_groups(attrs, pix, loads)
+  return out, (attrs, pix, loads, out)
+
+
+def _composite_groups_bwd(res, cotangents):
+  attrs, pix, loads, out = res
+  grads = jax.lax.map(lambda x: _backward_loop(*x), (attrs, pix, loads, out, cotangents))
+  return grads, None, None
+
+
+_composite_groups.defvjp(_composite_groups_fwd, _composite_groups_bwd)
+
+
+def _composite_grouped(table, gauss_idx, pix, loads):
+  """`_composite` of table[gauss_idx] ([C, T, 10]), in groups of GROUP_TILES tiles of
+  similar load (sorted by load), one loop per group: a loop runs until its own longest
+  list ends or its own pixels have all stopped, not the whole image's."""
+  n_tiles = loads.shape[0]
+  if n_tiles <= GROUP_TILES:
+    return _composite(table[gauss_idx], pix, loads)
+  n_groups = -(-n_tiles // GROUP_TILES)
+  pad = n_groups * GROUP_TILES - n_tiles
+  empty = table.shape[0] - 1  # the zero-opacity row
+  loads = jnp.pad(loads, (0, pad))
+  order = jnp.argsort(loads).astype(jnp.int32)  # [T'] tiles by load
+  idx = jnp.pad(gauss_idx, ((0, 0), (0, pad)), constant_values=empty)[:, order]
+  idx = jnp.moveaxis(idx.reshape(-1, n_groups, GROUP_TILES), 1, 0)  # [G, C, Tg]
+  pix = jnp.pad(pix, ((0, pad), (0, 0), (0, 0)))[order].reshape(
+      (n_groups, GROUP_TILES) + pix.shape[1:])
+  # Gathered outside the loop: its backward is then one scatter-add, not one per group
+  # into a running copy of the whole table.
+  outs = _composite_groups(table[idx], pix, loads[order].reshape(n_groups, GROUP_TILES))
+  inverse = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=jnp.int32))
+  return tuple(o.reshape((n_groups * GROUP_TILES,) + o.shape[2:])[inverse[:n_tiles]]
+               for o in outs)
 
 
 def _concrete(x):
@@ -399,45 +499,55 @@ def _round_up(x: int, multiple: int) -> int:
 
 
 @functools.lru_cache(maxsize=64)
-def _jitted_counts(width, height, tile_size, near, far, eps2d):
+def _jitted_counts(width, height, tile_size, near, far, eps2d, window):
   def counts(means, quats, scales, opacities, viewmat, K):
     proj = project(means, quats, scales, opacities, viewmat, K, width=width, height=height,
                    near=near, far=far, eps2d=eps2d)
-    return _count_stats(proj, width, height, tile_size)
+    return _count_stats(proj, width, height, tile_size, window)
   return jax.jit(counts)
 
 
 def plan_capacity(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
                   tile_size: int = DEFAULT_TILE_SIZE, near: float = 0.01, far: float = 1e10,
-                  eps2d: float = 0.3, margin: float = 1.0) -> Capacity:
+                  eps2d: float = 0.3, margin: float = 1.0,
+                  window: tuple[int, int] | None = None) -> Capacity:
   """Capacities that hold this scene (times `margin`), rounded to buckets.
 
   The counting (projection, per-tile loads) is one jitted call, compiled once per
-  image size and settings; only the two totals come back to the host. Inputs must be
-  concrete (outside jit). Rounding (intersections to multiples of 4096, tile capacity
-  to multiples of 32) lets scenes of similar size share one compiled rasterizer.
+  image size and settings; only three totals come back to the host. Inputs must be
+  concrete (outside jit). Rounding (intersections and visible Gaussians to multiples of
+  4096, tile capacity to multiples of 32) lets scenes of similar size share one
+  compiled rasterizer.
+  `window` = (w, h): capacities for rendering any tile-aligned w x h window of the
+  width x height frame instead (the camera's K shifted by a whole number of tiles, as
+  `fd_jax.completion.optimise` crops), upper bounds from the frame's tile loads.
   """
   args = [jnp.asarray(v) for v in (means, quats, scales, opacities, viewmat, K)]
   dtype = args[0].dtype if jnp.issubdtype(args[0].dtype, jnp.floating) else jnp.float32
   args = [a.astype(dtype) for a in args]
+  window = None if window is None else (int(window[0]), int(window[1]))
   counts = _jitted_counts(int(width), int(height), int(tile_size), float(near), float(far),
-                          float(eps2d))
-  total, load = jax.device_get(counts(*args))
+                          float(eps2d), window)
+  total, load, visible = jax.device_get(counts(*args))
   return Capacity(_round_up(int(total) * margin + 1, 4096),
-                  _round_up(int(load) * margin + 1, 32))
+                  _round_up(int(load) * margin + 1, 32),
+                  _round_up(int(visible) * margin + 1, 4096))
 
 
 def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int, height: int,
               sh_degree: int | None = None, background=None, near: float = 0.01,
               far: float = 1e10, eps2d: float = 0.3, tile_size: int = DEFAULT_TILE_SIZE,
               tile_capacity: int | None = None,
-              max_intersections: int | None = None) -> RasterOutput:
+              max_intersections: int | None = None,
+              max_visible: int | None = None) -> RasterOutput:
   """Renders activated Gaussians; see the module docstring for shapes and rules.
 
-  `tile_capacity` (max Gaussians per tile) and `max_intersections` are static. When
-  None they are planned from the (concrete) inputs; inside jit pass them explicitly
-  (e.g. from `plan_capacity` with a margin). Anything dropped is counted in
-  `overflow`.
+  `tile_capacity` (max Gaussians per tile), `max_intersections` and `max_visible`
+  (max Gaussians that touch the image; None or 0 = N) are static. When the first two
+  are None all three are planned from the (concrete) inputs; inside jit pass them
+  explicitly (e.g. from `plan_capacity` with a margin). Anything dropped is counted in
+  `overflow`. `max_visible` well below N (a small view of a large scene) spares the
+  depth sort and the binning the Gaussians off screen.
   """
   means = jnp.asarray(means)
   dtype = means.dtype if jnp.issubdtype(means.dtype, jnp.floating) else jnp.float32
@@ -485,6 +595,7 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
                          near=near, far=far, eps2d=eps2d)
     tile_capacity = tile_capacity or plan.tile_capacity
     max_intersections = max_intersections or plan.max_intersections
+    max_visible = max_visible or plan.max_visible
   # Whole unrolled blocks only: round the static capacity up.
   tile_capacity = _round_up(tile_capacity, UNROLL)
 
@@ -496,16 +607,15 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
     cam_center = -viewmat[:3, :3].T @ viewmat[:3, 3]
     rgb = sh_lib.sh_to_color(sh_degree, colors, means - cam_center)
   ntx, nty = _tile_grid(width, height, tile_size)
-  gauss_idx, loads, overflow, total, max_load = _bin(proj, width, height, tile_size, max_intersections,
-                                           tile_capacity)
+  gauss_idx, loads, overflow, total, max_load = _bin(
+      proj, width, height, tile_size, max_intersections, tile_capacity, max_visible)
   # Row N of the attribute table is an empty slot: opacity 0 contributes nothing.
   table = jnp.concatenate([
       proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
       proj.depth[:, None]], -1)
   table = jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), dtype)], 0)
-  attrs = table[gauss_idx]  # [C, T, 10]
   pix = _pixel_grid(ntx, nty, tile_size, dtype)
-  acc_rgb, acc_z, t_final = _composite(attrs, pix, loads)
+  acc_rgb, acc_z, t_final = _composite_grouped(table, gauss_idx, pix, loads)
 
   def to_image(x):  # [T, P, ...] -> [H, W, ...]
     rest = x.shape[2:]
@@ -526,12 +636,12 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
 
 def render(scene: gs.GaussianScene, camera, *, background=None, near: float = 0.01,
            far: float = 1e10, eps2d: float = 0.3, tile_size: int = DEFAULT_TILE_SIZE,
-           tile_capacity: int | None = None,
-           max_intersections: int | None = None) -> RasterOutput:
+           tile_capacity: int | None = None, max_intersections: int | None = None,
+           max_visible: int | None = None) -> RasterOutput:
   """Renders a `GaussianScene` through a `Camera`; invalid slots contribute nothing."""
   means, quats, scales, opacities, sh = gs.activated(scene)
   return rasterize(means, quats, scales, opacities, sh, camera.viewmat, camera.K,
                    width=camera.width, height=camera.height, sh_degree=scene.sh_degree,
                    background=background, near=near, far=far, eps2d=eps2d,
                    tile_size=tile_size, tile_capacity=tile_capacity,
-                   max_intersections=max_intersections)
+                   max_intersections=max_intersections, max_visible=max_visible)
