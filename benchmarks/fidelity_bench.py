@@ -82,6 +82,8 @@ def main():
                            "this size first, e.g. 1200x680 for a timing at Replica's size")
   parser.add_argument("--r0", action="store_true",
                       help="score the input-only scene R0 (no loop, no optimisation)")
+  parser.add_argument("--turntable", action="store_true",
+                      help="write the turntable video too (the default config's outputs)")
   parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                       help="config overrides, e.g. optimise.iters=5")
   args = parser.parse_args()
@@ -101,7 +103,7 @@ def main():
       c = default.get_config()  # width = height = 0: the photo's own size
       c.input.image, c.input.hfov_deg = path, 70.0
       c.input.max_side = args.max_side
-      c.output.turntable = False
+      c.output.turntable = args.turntable
       for item in args.set:
         key, value = item.split("=", 1)
         try:
@@ -122,6 +124,10 @@ def main():
       h, w = view.image.shape[:2]
       print(f"| {name} | {w}x{h} | {seconds:.0f} | " + " | ".join(f"{p:.2f}" for p in row)
             + " |", flush=True)
+      if not args.r0:
+        print("  stages (s): " + ", ".join(f"{k} {v:.1f}"
+                                         for k, v in done.metrics["timing_s"].items()),
+              file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -54,11 +54,12 @@ class OptimiseSettings:
   tile_size: int
   eps2d: float
   tile_capacity: int
-  max_intersections: int
+  max_intersections: int  # of a window when cropped (plan_capacity(..., window=...))
   frames_per_iter: int
   background: tuple
   crop_width: int = 0  # 0 = whole frames
   crop_height: int = 0
+  max_visible: int = 0  # Gaussians that touch a rendered frame or window; 0 = all
 
 
 def trainable(scene: gs.GaussianScene) -> dict:
@@ -66,9 +67,11 @@ def trainable(scene: gs.GaussianScene) -> dict:
 
 
 def make_optimiser(lrs) -> optax.GradientTransformation:
+  """Adam per leaf; a leaf with learning rate 0 is frozen (no moments, zero updates)."""
   lrs = dict(lrs)
-  return optax.multi_transform({k: optax.adam(lrs[k]) for k in TRAINABLE},
-                               {k: k for k in TRAINABLE})
+  return optax.multi_transform(
+      {k: optax.adam(lrs[k]) if lrs[k] else optax.set_to_zero() for k in TRAINABLE},
+      {k: k for k in TRAINABLE})
 
 
 def crop_size(width: int, height: int, max_pixels: int, tile_size: int) -> tuple[int, int]:
@@ -116,7 +119,8 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
                                sh_degree=scene.sh_degree, background=background,
                                tile_size=settings.tile_size, eps2d=settings.eps2d,
                                tile_capacity=settings.tile_capacity,
-                               max_intersections=settings.max_intersections)
+                               max_intersections=settings.max_intersections,
+                               max_visible=settings.max_visible)
     return out.rgb, out.overflow
 
   def loss_fn(params, scene, frames, key):
@@ -147,10 +151,15 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
     l1 = jnp.mean(jnp.abs(rgb - targets), axis=(1, 2, 3))
     return jnp.sum(weights * l1) / jnp.sum(weights), jnp.max(overflow)
 
+  # Only leaves with a learning rate are differentiated: with the geometry frozen the
+  # projection's backward (means, rotations, scales) is not computed at all.
+  live = tuple(k for k, lr in settings.lrs if lr)
+
   def step(scene, opt_state, frames, key):
     params = trainable(scene)
-    (loss, overflow), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, scene, frames,
-                                                                        key)
+    (loss, overflow), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        {k: params[k] for k in live}, scene, frames, key)
+    grads = {k: grads[k] if k in grads else jnp.zeros_like(v) for k, v in params.items()}
     updates, opt_state = optimiser.update(grads, opt_state, params)
     params = optax.apply_updates(params, updates)
     return dataclasses.replace(scene, **params), opt_state, {"loss": loss, "overflow": overflow}

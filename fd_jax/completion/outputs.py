@@ -125,9 +125,10 @@ def _pose_metrics(config, out, truth, seen) -> dict:
 def _turntable(stage, config, poses, renderer, scene, cam0, log) -> None:
   yaws = [p.yaw_deg for p in poses] + [0.0]
   lo, hi = min(yaws), max(yaws)
-  sweep = np.concatenate([np.linspace(lo, hi, config.output.turntable_frames),
-                          np.linspace(hi, lo, config.output.turntable_frames)])
-  frames = [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb for a in sweep]
+  # There and back: the way back shows the same renders in reverse.
+  frames = [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb
+            for a in np.linspace(lo, hi, config.output.turntable_frames)]
+  frames += frames[::-1]
   fmt = config.output.turntable_format
   if fmt == "mp4":
     try:

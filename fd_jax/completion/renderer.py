@@ -30,32 +30,30 @@ class Renderer:
     self.background = tuple(float(b) for b in config.render.background)
     self._jitted = {}
     self._steps = {}
-    self._caps = {}  # (width, height) -> Capacity
+    self._caps = {}  # (width, height, window) -> Capacity
 
-  def capacity(self, scene, cameras) -> rasterizer.Capacity:
-    """A capacity that holds `scene` at every camera of `cameras` (all of one size)."""
+  def capacity(self, scene, cameras, window=None) -> rasterizer.Capacity:
+    """A capacity that holds `scene` at every camera of `cameras` (all of one size), or,
+    with `window` = (w, h), in every tile-aligned w x h window of those frames."""
     means, quats, scales, opacities, _ = gs.activated(scene)
     caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
                                      width=c.width, height=c.height, tile_size=self.tile_size,
-                                     eps2d=self.eps2d)
+                                     eps2d=self.eps2d, window=window)
             for c in cameras]
-    need = rasterizer.Capacity(max(c.max_intersections for c in caps),
-                               max(c.tile_capacity for c in caps))
-    size = (cameras[0].width, cameras[0].height)
-    cap = self._caps.get(size, rasterizer.Capacity(0, 0))
-    if need.max_intersections > cap.max_intersections or (
-        need.tile_capacity > cap.tile_capacity):
-      cap = rasterizer.Capacity(
-          max(cap.max_intersections, int(need.max_intersections * self.margin)),
-          max(cap.tile_capacity, int(need.tile_capacity * self.margin)))
-      self._caps[size] = cap
+    need = rasterizer.Capacity(*(max(c[i] for c in caps) for i in range(3)))
+    key = (cameras[0].width, cameras[0].height, window)
+    cap = self._caps.get(key, rasterizer.Capacity(0, 0, 0))
+    if any(n > c for n, c in zip(need, cap)):
+      cap = rasterizer.Capacity(*(max(c, int(n * self.margin)) for n, c in zip(need, cap)))
+      self._caps[key] = cap
     return cap
 
   def render_kwargs(self, cap: rasterizer.Capacity) -> dict:
     """The static keyword arguments of `fd_jax.render` at capacity `cap`."""
     return dict(background=jnp.asarray(self.background, jnp.float32),
                 tile_size=self.tile_size, eps2d=self.eps2d,
-                tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections)
+                tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
+                max_visible=cap.max_visible)
 
   def compiled(self, name: str, key, make):
     """A cache of compiled functions: `make()` is called once per (name, key)."""

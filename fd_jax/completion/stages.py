@@ -279,10 +279,12 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   centre).
   `newest`: the frame index every sampled batch includes (-1: none)."""
   cams = [f.camera for f in state.frames]
-  cap = renderer.capacity(state.scene, cams)
   c0 = cams[0]
   o = config.optimise
   crop = optimise.crop_size(c0.width, c0.height, int(o.crop_pixels), renderer.tile_size)
+  # A window's capacities (from its frame's tile loads) are a fraction of the frame's:
+  # the intersection list, and the depth sort over the Gaussians that touch it, shrink.
+  cap = renderer.capacity(state.scene, cams, window=crop if crop[0] else None)
   settings = optimise.OptimiseSettings(
       lrs=(("means", o.lr_means * geometry), ("quats", o.lr_quats * geometry),
            ("log_scales", o.lr_log_scales * geometry), ("opacity_logits", o.lr_opacity),
@@ -291,7 +293,7 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
       frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
       background=renderer.background,
-      crop_width=crop[0], crop_height=crop[1])
+      crop_width=crop[0], crop_height=crop[1], max_visible=cap.max_visible)
   pad = n_slots - len(state.frames)
   first = state.frames[0]
   targets = np.stack([f.image for f in state.frames] + [first.image] * pad)
