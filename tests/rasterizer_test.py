@@ -530,35 +530,3 @@ def test_window_plan_bounds_every_tile_aligned_window():
   # Loose by what partial tiles and shared Gaussians add, not by much.
   assert bound[0] <= 1.5 * worst[0] and bound[2] <= 1.5 * worst[2], (bound, worst)
 
-
-def test_grouped_compositing_matches_reference_and_gradients(monkeypatch):
-  """Images of more than GROUP_TILES tiles composite in load-sorted groups, one loop
-  each (GROUP_TILES is 4 here: 5 x 4 = 20 tiles, 5 groups of very different loads)."""
-  monkeypatch.setattr(rast, "GROUP_TILES", 4)
-  _jitted_rasterize.cache_clear()
-  try:
-    s = edge_case_scene(40, 30)
-    assert_matches_reference(run_fast(s, 40, 30, background=BG),
-                             run_reference(s, 40, 30, background=BG))
-  finally:
-    _jitted_rasterize.cache_clear()  # the other tests' compiled functions: one group
-  params, viewmat, K, width, height = tiny_smooth_scene(1)  # 3 x 2 tiles of 4 px
-  monkeypatch.setattr(rast, "GROUP_TILES", 2)
-  rng = np.random.default_rng(1)
-  w_rgb, w_alpha = rng.normal(size=(height, width, 3)), rng.normal(size=(height, width))
-  with jax.enable_x64(True):
-    kw = dict(width=width, height=height, sh_degree=1, background=BG, tile_size=4,
-              tile_capacity=8, max_intersections=256)
-
-    def loss(means, quats, scales, opacities, colors):
-      out = rast.rasterize(means, quats, scales, opacities, colors, viewmat, K, **kw)
-      return jnp.sum(out.rgb * w_rgb) + jnp.sum(out.alpha * w_alpha)
-
-    args = [jnp.asarray(p, jnp.float64) for p in params]
-    jtu.check_grads(jax.jit(loss), args, order=1, modes=["rev"], atol=1e-5, rtol=1e-5,
-                    eps=1e-6)
-    grouped = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3, 4)))(*args)
-    monkeypatch.setattr(rast, "GROUP_TILES", 1000)
-    single = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3, 4)))(*args)
-    for a, b in zip(grouped, single):
-      np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)

@@ -76,7 +76,6 @@ FOV_CLAMP = 1.3  # tx/z, ty/z are clamped to 1.3x the half field of view.
 NUM_ATTRS = 10  # Per-intersection attributes: mx, my, conic a b c, opacity, rgb, z.
 DEFAULT_TILE_SIZE = 8
 UNROLL = 4  # Gaussian slots composited per loop iteration; tile capacities are multiples.
-GROUP_TILES = 128  # Tiles per compositing loop; larger images run one loop per group.
 
 
 class RasterOutput(NamedTuple):
@@ -376,13 +375,7 @@ def _composite_fwd(attrs, pix, loads):
 
 
 def _composite_bwd(res, cotangents):
-  attrs, pix, loads, out = res
-  return _backward_loop(attrs, pix, loads, out, cotangents), None, None
-
-
-def _backward_loop(attrs, pix, loads, out, cotangents):
-  """The cotangent of attrs [C, T, 10] (the forward replayed with suffix sums)."""
-  acc_rgb, acc_z, t_final = out
+  attrs, pix, loads, (acc_rgb, acc_z, t_final) = res
   g_rgb, g_z, g_t = cotangents
   n_tiles, n_pix = pix.shape[:2]
   dtype = attrs.dtype
@@ -432,55 +425,11 @@ def _backward_loop(attrs, pix, loads, out, cotangents):
 
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
           jnp.zeros((n_tiles, n_pix), bool), jnp.zeros_like(attrs))
-  return jax.lax.while_loop(cond, body, init)[-1]
-
-
-_composite.defvjp(_composite_fwd, _composite_bwd)
-
-
-@jax.custom_vjp
-def _composite_groups(attrs, pix, loads):
-  """`_composite` of each group: attrs [G, C, Tg, 10], pix [G, Tg, P, 2], loads [G, Tg];
-  one loop per group, forward and backward (a VJP of its own, so no scan autodiff)."""
-  return jax.lax.map(lambda x: _forward_loop(*x), (attrs, pix, loads))
-
-
-def _composite_groups_fwd(attrs, pix, loads):
-  out = _composite_groups(attrs, pix, loads)
-  return out, (attrs, pix, loads, out)
-
-
-def _composite_groups_bwd(res, cotangents):
-  attrs, pix, loads, out = res
-  grads = jax.lax.map(lambda x: _backward_loop(*x), (attrs, pix, loads, out, cotangents))
+  grads = jax.lax.while_loop(cond, body, init)[-1]
   return grads, None, None
 
 
-_composite_groups.defvjp(_composite_groups_fwd, _composite_groups_bwd)
-
-
-def _composite_grouped(table, gauss_idx, pix, loads):
-  """`_composite` of table[gauss_idx] ([C, T, 10]), in groups of GROUP_TILES tiles of
-  similar load (sorted by load), one loop per group: a loop runs until its own longest
-  list ends or its own pixels have all stopped, not the whole image's."""
-  n_tiles = loads.shape[0]
-  if n_tiles <= GROUP_TILES:
-    return _composite(table[gauss_idx], pix, loads)
-  n_groups = -(-n_tiles // GROUP_TILES)
-  pad = n_groups * GROUP_TILES - n_tiles
-  empty = table.shape[0] - 1  # the zero-opacity row
-  loads = jnp.pad(loads, (0, pad))
-  order = jnp.argsort(loads).astype(jnp.int32)  # [T'] tiles by load
-  idx = jnp.pad(gauss_idx, ((0, 0), (0, pad)), constant_values=empty)[:, order]
-  idx = jnp.moveaxis(idx.reshape(-1, n_groups, GROUP_TILES), 1, 0)  # [G, C, Tg]
-  pix = jnp.pad(pix, ((0, pad), (0, 0), (0, 0)))[order].reshape(
-      (n_groups, GROUP_TILES) + pix.shape[1:])
-  # Gathered outside the loop: its backward is then one scatter-add, not one per group
-  # into a running copy of the whole table.
-  outs = _composite_groups(table[idx], pix, loads[order].reshape(n_groups, GROUP_TILES))
-  inverse = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=jnp.int32))
-  return tuple(o.reshape((n_groups * GROUP_TILES,) + o.shape[2:])[inverse[:n_tiles]]
-               for o in outs)
+_composite.defvjp(_composite_fwd, _composite_bwd)
 
 
 def _concrete(x):
@@ -614,8 +563,9 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
       proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
       proj.depth[:, None]], -1)
   table = jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), dtype)], 0)
+  attrs = table[gauss_idx]  # [C, T, 10]
   pix = _pixel_grid(ntx, nty, tile_size, dtype)
-  acc_rgb, acc_z, t_final = _composite_grouped(table, gauss_idx, pix, loads)
+  acc_rgb, acc_z, t_final = _composite(attrs, pix, loads)
 
   def to_image(x):  # [T, P, ...] -> [H, W, ...]
     rest = x.shape[2:]
