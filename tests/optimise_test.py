@@ -350,3 +350,26 @@ def test_cropped_loss_is_the_l1_on_each_frame_window(problem):
     full = _reference_rgb(problem.scene, problem.cams[i])
     l1.append(np.mean(np.abs(full[y:y + 16, x:x + 16] - t[i][y:y + 16, x:x + 16])))
   assert float(aux["loss"]) == pytest.approx(np.mean(l1), abs=1e-4)
+
+
+def test_frozen_leaves_are_skipped_and_leave_the_others_unchanged(problem, full_step):
+  """A leaf with learning rate 0 is not differentiated (and has no Adam moments); the
+  other leaves' first step is the same as with every leaf trained."""
+  frozen = tuple((k, 0.0 if k in ("means", "quats", "log_scales") else lr) for k, lr in LRS)
+  settings = dataclasses.replace(_settings(problem, 0), lrs=frozen)
+  pair = optimise.make_optimise_step(settings, problem.cams[0].K)
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
+  new_frozen, state, _ = _run(pair, problem.scene, frames)
+  new_all, _, _ = _run(full_step, problem.scene, frames)
+  for name in ("means", "quats", "log_scales"):
+    np.testing.assert_array_equal(np.asarray(getattr(new_frozen, name)),
+                                  np.asarray(getattr(problem.scene, name)), err_msg=name)
+  for name, lr in frozen:
+    if lr:
+      np.testing.assert_allclose(np.asarray(getattr(new_frozen, name)),
+                                 np.asarray(getattr(new_all, name)), rtol=1e-6, atol=1e-7,
+                                 err_msg=name)
+  n_state = sum(x.size for x in jax.tree_util.tree_leaves(state))
+  n_live = sum(np.asarray(getattr(problem.scene, k)).size for k, lr in frozen if lr)
+  assert n_state <= 2 * n_live + 16  # Adam's two moments of the live leaves (+ counts)
