@@ -148,8 +148,11 @@ def test_a_second_stage_on_the_same_workdir_fails_at_once_naming_the_pid(tmp_pat
   assert _listing(tmp_path) == ["run"]
 
 
+# SIGINT is restored first: a shell starts background jobs with SIGINT ignored, and a
+# child of such a job (a `make test &`) would inherit that and never see the signal.
 _HOLDER = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from fd_jax.data import io
     stage = io.StagedWorkdir(sys.argv[1])
     with open(stage.file("views", "+10.png"), "w") as f:
