@@ -143,17 +143,18 @@ def _pieces(args, width, height, tile_size, cap, repeats):
   rgb = sh_lib.sh_to_color(3, sh, means)
   table = jnp.concatenate([proj.mean2d, proj.conic, opacities[:, None], rgb,
                            proj.depth[:, None]], -1)
-  attrs = jnp.concatenate([table, jnp.zeros((1, rast.NUM_ATTRS))], 0)[gauss_idx]
+  table = jnp.concatenate([table, jnp.zeros((1, rast.NUM_ATTRS))], 0)
   pix = rast._pixel_grid(ntx, nty, tile_size, jnp.float32)  # pylint: disable=protected-access
   fwd = jax.jit(rast._forward_loop)  # pylint: disable=protected-access
-  out = jax.block_until_ready(fwd(attrs, pix, loads))
+  out = jax.block_until_ready(fwd(table, gauss_idx, pix, loads))
   cot = tuple(jnp.ones_like(o) for o in out)
   bwd = jax.jit(rast._composite_bwd)  # pylint: disable=protected-access
-  jax.block_until_ready(bwd((attrs, pix, loads, out), cot))
+  res = (table, gauss_idx, pix, loads, out)
+  jax.block_until_ready(bwd(res, cot))
   steps = rast._round_up(int(jnp.max(loads)), rast.UNROLL)  # pylint: disable=protected-access
   pairs = steps * ntx * nty * tile_size * tile_size
-  fwd_ms = _median_ms(lambda: fwd(attrs, pix, loads), repeats)
-  bwd_ms = _median_ms(lambda: bwd((attrs, pix, loads, out), cot), repeats)
+  fwd_ms = _median_ms(lambda: fwd(table, gauss_idx, pix, loads), repeats)
+  bwd_ms = _median_ms(lambda: bwd(res, cot), repeats)
   return fwd_ms, bwd_ms, pairs
 
 

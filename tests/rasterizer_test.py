@@ -530,3 +530,33 @@ def test_window_plan_bounds_every_tile_aligned_window():
   # Loose by what partial tiles and shared Gaussians add, not by much.
   assert bound[0] <= 1.5 * worst[0] and bound[2] <= 1.5 * worst[2], (bound, worst)
 
+
+
+@pytest.mark.parametrize("kind", ["spread", "ties", "culled"])
+def test_stable_argsort_is_numpys_stable_argsort(kind):
+  # The depth order: one int64 sort of (z bits, index) keys must give exactly the stable
+  # permutation, ties in index order (lifted views tie often), negative and inf depths.
+  rng = np.random.default_rng(3)
+  z = {"spread": rng.uniform(-2.0, 5.0, 5000),
+       "ties": np.round(rng.uniform(0.0, 3.0, 5000), 1),
+       "culled": np.where(rng.uniform(size=5000) < 0.3, np.inf, rng.uniform(0.01, 1.0, 5000))
+       }[kind].astype(np.float32)
+  order = jax.jit(rast._stable_argsort)(jnp.asarray(z))  # pylint: disable=protected-access
+  assert order.dtype == jnp.int32
+  np.testing.assert_array_equal(np.asarray(order), np.argsort(z, kind="stable"))
+
+
+def test_int64_keys_give_the_same_lists(monkeypatch):
+  # Large frames (tiles x Gaussians >= 2^31) sort int64 (tile, rank) keys; lowering the
+  # threshold sends this small scene down that branch: the same image, bit for bit.
+  s = random_scene(5, 300, 40, 24)
+  kw = dict(tile_capacity=256, max_intersections=8192)
+  args = [jnp.asarray(s[k], jnp.float32) for k in
+          ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")]
+  render = lambda: rast.rasterize(*args, width=40, height=24, **kw)  # eager: traced anew
+  small = render()
+  monkeypatch.setattr(rast, "_INT32_KEYS", 1)
+  large = render()
+  for name in ("rgb", "alpha", "depth", "num_intersections", "max_tile_load", "overflow"):
+    np.testing.assert_array_equal(np.asarray(getattr(large, name)),
+                                  np.asarray(getattr(small, name)), err_msg=name)

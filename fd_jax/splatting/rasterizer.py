@@ -75,6 +75,7 @@ DEPTH_ALPHA_MIN = 1e-10  # Normalised depth is 0 where alpha is below this.
 FOV_CLAMP = 1.3  # tx/z, ty/z are clamped to 1.3x the half field of view.
 NUM_ATTRS = 10  # Per-intersection attributes: mx, my, conic a b c, opacity, rgb, z.
 DEFAULT_TILE_SIZE = 8
+_INT32_KEYS = 2**31  # (tile, rank) keys below this fit int32 (a constant, so tests can lower it).
 UNROLL = 4  # Gaussian slots composited per loop iteration; tile capacities are multiples.
 
 
@@ -231,6 +232,24 @@ def _count_stats(proj, width, height, tile_size, window=None):
   return jnp.max(block), jnp.max(load), jnp.max(touch)
 
 
+def _stable_argsort(z):
+  """`jnp.argsort(z, stable=True)` of a float [m] without NaNs, as int32.
+
+  float32: one single-operand int64 sort of (order-preserving bits of z, index) keys,
+  ~4x faster on XLA:CPU than argsort's two-operand sort and the same permutation (ties
+  keep index order; -0.0 sorts before +0.0, which camera depths past `near` never are).
+  float64 (gradient checks) has no room for the index beside its bits: argsort."""
+  m = z.shape[0]
+  if z.dtype != jnp.float32:
+    return jnp.argsort(z, stable=True).astype(jnp.int32)
+  bits = jax.lax.bitcast_convert_type(z, jnp.int32)
+  # Negative floats order backwards as ints: flip their magnitude bits.
+  bits = bits ^ ((bits >> 31) & jnp.int32(0x7FFFFFFF))
+  with jax.enable_x64(True):
+    key = (bits.astype(jnp.int64) << 32) | jnp.arange(m, dtype=jnp.int64)
+    return (jnp.sort(key) & jnp.int64(0xFFFFFFFF)).astype(jnp.int32)
+
+
 def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersections: int,
          tile_capacity: int, max_visible: int | None = None):
   """Sorted per-tile Gaussian lists.
@@ -268,16 +287,19 @@ def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersect
   local = j - starts[g]
   wx = jnp.maximum(span[g, 0], 1)
   tile = (t0[g, 1] + local // wx) * ntx + (t0[g, 0] + local % wx)
-  order = jnp.argsort(jnp.where(counts > 0, z, jnp.inf), stable=True).astype(jnp.int32)
+  order = _stable_argsort(jnp.where(counts > 0, z, jnp.inf))
   rank = jnp.zeros((m,), jnp.int32).at[order].set(jnp.arange(m, dtype=jnp.int32))
-  if n_tiles * m + 1 < 2**31:
-    key = jnp.where(used, tile * m + rank[g], n_tiles * m)
-    key = jnp.sort(key)
-    tile_sorted, gauss_sorted = key // m, ids[order[key % m]]
-  else:  # Too many (tile, rank) pairs for one int32 key: sort on two keys.
-    tile = jnp.where(used, tile, n_tiles)
-    tile_sorted, rank_sorted = jax.lax.sort((tile, rank[g]), num_keys=2)
-    gauss_sorted = ids[order[jnp.minimum(rank_sorted, m - 1)]]
+  # One single-operand integer sort of (tile, depth rank) keys: XLA:CPU sorts a lone
+  # integer array ~4x faster per element than a multi-operand or two-key sort.
+  if n_tiles * m + 1 < _INT32_KEYS:
+    key = jnp.sort(jnp.where(used, tile * m + rank[g], n_tiles * m))
+    tile_sorted, rank_sorted = key // m, key % m
+  else:  # Too many (tile, rank) pairs for an int32 key: an int64 one.
+    with jax.enable_x64(True):
+      key = jnp.sort(jnp.where(used, tile.astype(jnp.int64) * m + rank[g],
+                               jnp.int64(n_tiles) * m))
+      tile_sorted, rank_sorted = (key // m).astype(jnp.int32), (key % m).astype(jnp.int32)
+  gauss_sorted = ids[order[jnp.minimum(rank_sorted, m - 1)]]
   tile_ids = jnp.arange(n_tiles, dtype=jnp.int32)
   tile_start = jnp.searchsorted(tile_sorted, tile_ids, side="left").astype(jnp.int32)
   tile_end = jnp.searchsorted(tile_sorted, tile_ids, side="right").astype(jnp.int32)
@@ -335,14 +357,22 @@ def _forward_step(attr, pix, state):
   return trans, acc_rgb, acc_z, done | stop
 
 
-def _forward_loop(attrs, pix, loads):
+def _slot_block(table, gauss_idx, k):
+  """The attributes [UNROLL, T, 10] of slots k .. k + UNROLL - 1 of every tile.
+
+  Gathered per loop step rather than as one [C, T, 10] array up front: slots past the
+  point where the loop stops are never read, and no C x T x 10 copy is written."""
+  return table[jax.lax.dynamic_slice_in_dim(gauss_idx, k, UNROLL, 0)]
+
+
+def _forward_loop(table, gauss_idx, pix, loads):
   """Front-to-back compositing; returns acc_rgb [T,P,3], acc_z [T,P], t_final [T,P].
 
   Each loop iteration handles UNROLL consecutive slots so XLA fuses them into one
   pass over the per-pixel state (the capacity is a multiple of UNROLL).
   """
   n_tiles, n_pix = pix.shape[:2]
-  dtype = attrs.dtype
+  dtype = table.dtype
   steps = jnp.max(loads)
 
   def cond(state):
@@ -351,7 +381,7 @@ def _forward_loop(attrs, pix, loads):
 
   def body(state):
     k, *carry = state
-    block = jax.lax.dynamic_slice_in_dim(attrs, k, UNROLL, 0)
+    block = _slot_block(table, gauss_idx, k)
     for u in range(UNROLL):
       carry = _forward_step(block[u], pix, carry)
     return (k + UNROLL, *carry)
@@ -364,21 +394,22 @@ def _forward_loop(attrs, pix, loads):
 
 
 @jax.custom_vjp
-def _composite(attrs, pix, loads):
-  """attrs [C, T, 10] per-slot attributes (opacity 0 in empty slots), pix [T, P, 2]."""
-  return _forward_loop(attrs, pix, loads)
+def _composite(table, gauss_idx, pix, loads):
+  """table [N + 1, 10] per-Gaussian attributes (row N: an empty slot, opacity 0),
+  gauss_idx [C, T] each tile's sorted list (N past its end), pix [T, P, 2]."""
+  return _forward_loop(table, gauss_idx, pix, loads)
 
 
-def _composite_fwd(attrs, pix, loads):
-  out = _forward_loop(attrs, pix, loads)
-  return out, (attrs, pix, loads, out)
+def _composite_fwd(table, gauss_idx, pix, loads):
+  out = _forward_loop(table, gauss_idx, pix, loads)
+  return out, (table, gauss_idx, pix, loads, out)
 
 
 def _composite_bwd(res, cotangents):
-  attrs, pix, loads, (acc_rgb, acc_z, t_final) = res
+  table, gauss_idx, pix, loads, (acc_rgb, acc_z, t_final) = res
   g_rgb, g_z, g_t = cotangents
   n_tiles, n_pix = pix.shape[:2]
-  dtype = attrs.dtype
+  dtype = table.dtype
   steps = jnp.max(loads)
   # L = sum_i w_i s_i + g_t T_final with s_i = g_rgb . c_i + g_z z_i. The suffix
   # sum_{j>i} w_j s_j + g_t T_final equals `total` minus the running prefix.
@@ -415,7 +446,7 @@ def _composite_bwd(res, cotangents):
 
   def body(state):
     k, trans, prefix, done, grads = state
-    block = jax.lax.dynamic_slice_in_dim(attrs, k, UNROLL, 0)
+    block = _slot_block(table, gauss_idx, k)
     out = []
     for u in range(UNROLL):
       trans, prefix, done, g = step(block[u], trans, prefix, done)
@@ -424,9 +455,10 @@ def _composite_bwd(res, cotangents):
     return k + UNROLL, trans, prefix, done, grads
 
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
-          jnp.zeros((n_tiles, n_pix), bool), jnp.zeros_like(attrs))
-  grads = jax.lax.while_loop(cond, body, init)[-1]
-  return grads, None, None
+          jnp.zeros((n_tiles, n_pix), bool),
+          jnp.zeros(gauss_idx.shape + (NUM_ATTRS,), dtype))
+  grads = jax.lax.while_loop(cond, body, init)[-1]  # [C, T, 10] per slot
+  return jnp.zeros_like(table).at[gauss_idx].add(grads), None, None, None
 
 
 _composite.defvjp(_composite_fwd, _composite_bwd)
@@ -563,9 +595,8 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
       proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
       proj.depth[:, None]], -1)
   table = jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), dtype)], 0)
-  attrs = table[gauss_idx]  # [C, T, 10]
   pix = _pixel_grid(ntx, nty, tile_size, dtype)
-  acc_rgb, acc_z, t_final = _composite(attrs, pix, loads)
+  acc_rgb, acc_z, t_final = _composite(table, gauss_idx, pix, loads)
 
   def to_image(x):  # [T, P, ...] -> [H, W, ...]
     rest = x.shape[2:]
