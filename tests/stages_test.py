@@ -1,6 +1,7 @@
 """The runner's stages called in-process on one pose, compilation counts over a 3-pose run,
 and bit-identical runs for one seed."""
 
+import dataclasses
 import json
 import os
 
@@ -156,3 +157,25 @@ def test_run_outputs_describe_every_frame(two_runs):
   from PIL import Image  # pylint: disable=g-import-not-at-top
   mask = np.asarray(Image.open(os.path.join(dirs[0], cams["frames"][1]["mask"])))
   assert mask[:, -1].min() == 255 and mask.mean() < 128  # the right edge is new at +10
+
+
+def test_renderer_plans_only_when_a_render_overflows(monkeypatch):
+  c = _config()
+  view = inputs.load_input(c.input, [])
+  scene, _ = stages.initial_scene(c, view, stages.make_predictor(c))
+  small = dataclasses.replace(scene, valid=np.asarray(scene.valid)
+                              & (np.arange(scene.capacity) < scene.capacity // 8))
+  renderer, planned = Renderer(c), []
+  real = Renderer.capacity
+  monkeypatch.setattr(Renderer, "capacity",
+                      lambda self, *a, **k: planned.append(1) or real(self, *a, **k))
+  cam = view.camera
+  first = renderer(small, cam)
+  renderer(small, Pose(10.0).camera(cam))
+  assert len(planned) == 1 and int(first.overflow) == 0  # the second reused the capacity
+  full = renderer(scene, cam)  # overflows the small scene's capacity: planned, rendered again
+  assert len(planned) == 2 and int(full.overflow) == 0
+  from fd_jax.splatting import rasterizer  # pylint: disable=import-outside-toplevel
+  expected = rasterizer.render(scene, cam, **renderer.render_kwargs(
+      renderer.capacity(scene, [cam])))
+  np.testing.assert_allclose(full.rgb, np.asarray(expected.rgb), atol=1e-6)  # eager vs jit

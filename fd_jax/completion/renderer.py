@@ -68,7 +68,17 @@ class Renderer:
     return self._steps[settings]
 
   def __call__(self, scene, cam):
-    cap = self.capacity(scene, [cam])
+    """Renders at this image size's current capacity; only when something overflows
+    it (or there is none yet) is the capacity planned, grown and the view rendered
+    again. Planning every call cost ~0.2 s at 1.6 M Gaussians, ~10 % of a render."""
+    cap = self._caps.get((cam.width, cam.height, None))
+    if cap is not None:
+      out = self._render(scene, cam, cap)
+      if int(out.overflow) == 0:
+        return out
+    return self._render(scene, cam, self.capacity(scene, [cam]))
+
+  def _render(self, scene, cam, cap):
     fn = self.compiled("render", (cam.width, cam.height, cap), lambda: jax.jit(
         lambda s, c: rasterizer.render(s, c, **self.render_kwargs(cap))))
     return jax.tree_util.tree_map(np.asarray, fn(scene, cam))
