@@ -149,7 +149,8 @@ def _pieces(args, width, height, tile_size, cap, repeats):
   out = jax.block_until_ready(fwd(table, gauss_idx, pix, loads))
   cot = tuple(jnp.ones_like(o) for o in out)
   bwd = jax.jit(rast._composite_bwd)  # pylint: disable=protected-access
-  res = (table, gauss_idx, table[gauss_idx], pix, loads, out)
+  # The residuals exactly as the custom VJP's forward saves them.
+  _, res = jax.jit(rast._composite_fwd)(table, gauss_idx, pix, loads)  # pylint: disable=protected-access
   jax.block_until_ready(bwd(res, cot))
   steps = rast._round_up(int(jnp.max(loads)), rast.UNROLL)  # pylint: disable=protected-access
   pairs = steps * ntx * nty * tile_size * tile_size
