@@ -17,6 +17,7 @@ from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.schedule import Pose
 from fd_jax.data import inputs
 from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
 
 
 def _config(**schedule):
@@ -175,7 +176,6 @@ def test_renderer_plans_only_when_a_render_overflows(monkeypatch):
   assert len(planned) == 1 and int(first.overflow) == 0  # the second reused the capacity
   full = renderer(scene, cam)  # overflows the small scene's capacity: planned, rendered again
   assert len(planned) == 2 and int(full.overflow) == 0
-  from fd_jax.splatting import rasterizer  # pylint: disable=import-outside-toplevel
   expected = rasterizer.render(scene, cam, **renderer.render_kwargs(
       renderer.capacity(scene, [cam])))
   np.testing.assert_allclose(full.rgb, np.asarray(expected.rgb), atol=1e-6)  # eager vs jit
