@@ -138,6 +138,35 @@ def test_rasterizer_nan_colour_does_not_poison_the_image():
   _assert_finite(_render(p), _grads(p))
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_rasterizer_non_finite_sh_coefficient_culls_only_its_gaussian(bad):
+  """SH colours are not copied to sanitise them (the rasterizer replaces the evaluated
+  rgb instead): a non-finite coefficient still culls its Gaussian, the image is the one
+  without it, and every gradient is finite, the bad Gaussian's zero."""
+  p = _scene(0)
+  sh = np.random.default_rng(1).normal(0.0, 0.3, (N, 16, 3)).astype(np.float32)
+  sh[1, 5, 2] = bad
+
+  def render(means, quats, scales, opacities, sh):
+    return fd_jax.rasterize(means, quats, scales, opacities, sh, np.eye(4, dtype=np.float32),
+                            K, width=W, height=H, sh_degree=3, **CAP)
+
+  def loss(*args):
+    out = render(*args)
+    return jnp.sum(out.rgb) + jnp.sum(out.depth) + jnp.sum(out.alpha)
+
+  args = (p["means"], p["quats"], p["scales"], p["opacities"], sh)
+  out = jax.jit(render)(*args)
+  grads = jax.jit(jax.grad(loss, argnums=(0, 2, 3, 4)))(*args)
+  for g in grads:
+    assert np.isfinite(np.asarray(g)).all()
+    assert np.all(np.asarray(g)[1] == 0.0)
+  assert any(np.abs(np.asarray(g)[0]).max() > 0 for g in grads)  # the others still learn
+  keep = np.arange(N) != 1
+  clean = jax.jit(render)(*(a[keep] for a in args))
+  np.testing.assert_allclose(np.asarray(out.rgb), np.asarray(clean.rgb), atol=1e-6)
+
+
 def test_rasterizer_empty_scene_renders_the_background():
   p = _degenerate("empty")
   out = _rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"],

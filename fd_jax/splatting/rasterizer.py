@@ -560,9 +560,15 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
     zero = jnp.zeros((height, width), dtype)
     return RasterOutput(jnp.broadcast_to(bg, (height, width, 3)), zero, zero,
                         *(jnp.int32(0) for _ in range(3)))
-  # A Gaussian with any non-finite parameter is culled (opacity 0). Its values are
+  # A Gaussian with any non-finite parameter is culled (opacity 0). Its geometry is
   # replaced by finite stand-ins first, so no NaN reaches the image, and none reaches
-  # the gradients either: `where` sends a zero cotangent to the replaced entries.
+  # the gradients either: `where` sends a zero cotangent to the replaced entries. The
+  # colour (SH coefficients: the largest input, [N, 16, 3] at degree 3) is not copied:
+  # its evaluated rgb is replaced instead, below. That costs one pass over the
+  # coefficients, not three (copy forward, select backward), and is as safe: the
+  # replaced rgb gets a zero cotangent, so the coefficients get 0 x (finite SH basis of
+  # the replaced mean), and what the NaN puts into the basis' cotangent is stopped by
+  # the mean's `where`.
   finite = (jnp.isfinite(means).all(-1) & jnp.isfinite(quats).all(-1)
             & jnp.isfinite(scales).all(-1) & jnp.isfinite(opacities)
             & jnp.isfinite(colors.reshape(n, -1)).all(-1))
@@ -570,7 +576,6 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
   quats = jnp.where(finite[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
   scales = jnp.where(finite[:, None], scales, 1.0)
   opacities = jnp.where(finite, opacities, 0.0)
-  colors = jnp.where(finite.reshape((n,) + (1,) * (colors.ndim - 1)), colors, 0.0)
   if tile_capacity is None or max_intersections is None:
     # Eager calls, including eager jax.grad / vjp (whose tracers carry concrete
     # primals), plan from the values; under jit the capacities must be given.
@@ -593,6 +598,7 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
   else:
     cam_center = -viewmat[:3, :3].T @ viewmat[:3, 3]
     rgb = sh_lib.sh_to_color(sh_degree, colors, means - cam_center)
+  rgb = jnp.where(finite[:, None], rgb, 0.0)
   ntx, nty = _tile_grid(width, height, tile_size)
   gauss_idx, loads, overflow, total, max_load = _bin(
       proj, width, height, tile_size, max_intersections, tile_capacity, max_visible)
