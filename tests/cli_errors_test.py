@@ -123,4 +123,9 @@ def test_convert_motorcycle_and_bench_slips(tmp_path):
       (["--repeats=x"], "invalid int value"),
       (["--bogus"], "unrecognized arguments: --bogus"),
   ], cwd=str(tmp_path))
+  _check_all("seen_region_bench", [
+      (["--size=big"], "--size is WxH"),
+      (["--size=16x16"], "both sides >= 32 px"),
+      (["--angles=0,10"], "yaw 0 is always the last column"),
+  ], cwd=str(tmp_path))
   assert os.listdir(tmp_path) == []

@@ -1,0 +1,136 @@
+"""Seen-region fidelity of R0 on the synthetic rooms, against 2D warps of I0.
+
+Usage:  python benchmarks/seen_region_bench.py [--seeds 100] [--size 1200x680]
+                                               [--angles -30,-10,10,30]
+
+What limits the pipeline where I0 saw the scene (issue #13): a pure-rotation view of the
+input-only scene R0 resamples I0 through its per-pixel Gaussians, the 2D baseline
+`warp_homography` through bicubic interpolation. Per room (`fd_jax.data.synthetic`, the
+suite's generator: Replica intrinsics scaled to the size, ground truth rendered 3x
+supersampled as the suite does, kept in float, no JPEG) it prints PSNR against the
+ground truth on the pixels I0 saw at each yaw (the rotation's exact visibility, eroded
+3 px) of:
+  warp_nearest / warp_linear / warp_cubic / warp_lanczos: `cv2.warpPerspective(I0,
+      K R K^-1)` with that interpolation (warp_cubic is `warp_homography`'s seen part);
+  r0: the default config's R0 on the exact depth (the two-layer geometric predictor),
+      rendered by the default `Renderer`;
+  r0_order_free: the same pixels as one layer of faint Gaussians (opacity 0.02, std
+      0.45 px, eps2d 1e-4) rendered and divided by alpha: an order-independent
+      normalised Gaussian interpolation. NOT a 3DGS render (3DGS has no division by
+      alpha); it measures what front-to-back compositing order costs R0 on a plane
+      the rotation tilts.
+The last column is yaw 0 against I0 itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import types
+
+import cv2
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from configs import default  # pylint: disable=wrong-import-position
+from fd_jax import cli  # pylint: disable=wrong-import-position
+from fd_jax.completion import predictor as predictor_lib  # pylint: disable=wrong-import-position
+from fd_jax.completion import merge, reproject, stages  # pylint: disable=wrong-import-position
+from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
+from fd_jax.data import replica  # pylint: disable=wrong-import-position
+from fd_jax.data import synthetic  # pylint: disable=wrong-import-position
+from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
+from fd_jax.splatting import rasterizer  # pylint: disable=wrong-import-position
+
+WARPS = (("warp_nearest", cv2.INTER_NEAREST), ("warp_linear", cv2.INTER_LINEAR),
+         ("warp_cubic", cv2.INTER_CUBIC), ("warp_lanczos", cv2.INTER_LANCZOS4))
+
+
+class _Parser(argparse.ArgumentParser):
+  """argparse with the project's one-line errors (exit 2)."""
+
+  def error(self, message):
+    cli.fail(message)
+
+
+def psnr(a, b, mask) -> float:
+  return float(-10.0 * np.log10(np.mean((a[mask] - b[mask]) ** 2)))
+
+
+def room_rows(seed: int, width: int, height: int, angles) -> dict:
+  """{method: [PSNR per angle..., PSNR at yaw 0 against I0]} for one room."""
+  room = synthetic.make_room(seed)
+  # The suite's camera (`replica.write_synthetic_suite`): the room's default pose with
+  # Replica's intrinsics scaled to the size.
+  intrinsics = zip(("fx", "fy", "cx", "cy"), replica.scaled_intrinsics(width, height))
+  cam = dataclasses.replace(synthetic.default_camera(width=width, height=height),
+                            **{k: np.float32(v) for k, v in intrinsics})
+  image, depth = synthetic.render_view(room, cam)
+  image, depth = np.asarray(image, np.float32), np.asarray(depth, np.float32)
+  config = default.get_config()
+  renderer = Renderer(config)
+  view = types.SimpleNamespace(image=image, depth=depth, camera=cam)
+  r0, _ = stages.initial_scene(config, view, stages.make_predictor(config))
+  faint = merge.to_world(predictor_lib.GeometricPredictor(scale_factor=0.45, opacity=0.02)(
+      image, depth, cam), cam)
+
+  def order_free(dst):
+    out = rasterizer.render(faint, dst, eps2d=1e-4)
+    return np.asarray(out.rgb) / np.maximum(np.asarray(out.alpha), 1e-6)[..., None]
+
+  rows = {name: [] for name, _ in WARPS}
+  rows.update(r0=[], r0_order_free=[])
+  for a in list(angles) + [0.0]:
+    dst = camera_lib.rotate_yaw(cam, a)
+    if a == 0.0:
+      gt, seen = image, np.ones(image.shape[:2], bool)
+    else:
+      gt = np.asarray(synthetic.render_view(room, dst)[0], np.float32)
+      _, seen = reproject.warp_rotation(image, cam, dst)
+      seen = cv2.erode(seen.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    hom = reproject.rotation_homography(cam, dst)
+    for name, interp in WARPS:  # at yaw 0 a warp is I0 itself: no column
+      rows[name].append(np.nan if a == 0.0 else psnr(
+          cv2.warpPerspective(image, hom, (width, height), flags=interp), gt, seen))
+    rows["r0"].append(psnr(renderer(r0, dst).rgb, gt, seen))
+    rows["r0_order_free"].append(psnr(order_free(dst), gt, seen))
+  return rows
+
+
+def main():
+  parser = _Parser(description=__doc__.split("\n", maxsplit=1)[0])
+  parser.add_argument("--seeds", default="100", help="comma-separated room seeds")
+  parser.add_argument("--size", default="1200x680", metavar="WxH")
+  parser.add_argument("--angles", default="-30,-10,10,30", help="yaw angles in degrees")
+  args = parser.parse_args()
+  try:
+    width, height = (int(v) for v in args.size.lower().split("x"))
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    angles = [float(a) for a in args.angles.split(",") if a.strip()]
+  except ValueError:
+    parser.error(f"--size={args.size} --seeds={args.seeds} --angles={args.angles}: --size is "
+                 "WxH, --seeds and --angles are comma-separated numbers")
+  if min(width, height) < 32 or not seeds or not angles:
+    parser.error("--size needs both sides >= 32 px and --seeds, --angles at least one value")
+  if 0.0 in angles:
+    parser.error("yaw 0 is always the last column; leave it out of --angles")
+  total = {}
+  for seed in seeds:
+    for name, values in room_rows(seed, width, height, angles).items():
+      total.setdefault(name, []).append(values)
+  heads = [f"{a:+.0f}" for a in angles] + ["0 (vs I0)"]
+  print(f"PSNR (dB) on the pixels I0 saw, {width}x{height}, mean over rooms {seeds}")
+  print("| method | " + " | ".join(heads) + " |")
+  print("| --- | " + " | ".join("---:" for _ in heads) + " |")
+  for name, values in total.items():
+    mean = np.mean(np.asarray(values), axis=0)
+    print(f"| {name} | " + " | ".join("-" if np.isnan(v) else f"{v:.2f}" for v in mean)
+          + " |", flush=True)
+
+
+if __name__ == "__main__":
+  main()
