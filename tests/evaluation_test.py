@@ -121,6 +121,16 @@ def test_select_scenes(tmp_path):
     evaluation.select_scenes(str(tmp_path), d)
 
 
+def test_select_scenes_of_the_synthetic_suite_keeps_its_seeds(tmp_path):
+  """A suite folder written by a larger run: `synthetic_count` still picks the rooms."""
+  _layout(tmp_path, scenes=("100", "101", "102", "103", "7"))
+  d = _Data()
+  d.synthetic, d.synthetic_first_seed, d.synthetic_count = True, 101, 2
+  assert evaluation.select_scenes(str(tmp_path), d) == ["101", "102"]
+  d.synthetic = False
+  assert evaluation.select_scenes(str(tmp_path), d) == ["7", "100", "101", "102", "103"]
+
+
 def test_select_scenes_of_an_empty_or_missing_folder(tmp_path):
   with pytest.raises(UserError, match="is not a folder"):
     evaluation.select_scenes(str(tmp_path / "nope"), _Data())

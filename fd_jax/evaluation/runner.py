@@ -139,14 +139,26 @@ def shard(items, index: int, num: int) -> list:
   return list(items)[index::num]
 
 
+def synthetic_seeds(data_cfg) -> list[int]:
+  """The rooms of the synthetic suite: `synthetic_count` seeds from `synthetic_first_seed`."""
+  first = int(data_cfg.synthetic_first_seed)
+  return list(range(first, first + int(data_cfg.synthetic_count)))
+
+
 def select_scenes(root: str, data_cfg) -> list[str]:
-  """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`."""
+  """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`.
+
+  For the synthetic suite (`data.synthetic`) "all" means its seeds (`synthetic_count`
+  from `synthetic_first_seed`), not every room a folder written by a larger run holds."""
   available = replica.require_scenes(root, "data.root")
   wanted = [s.strip() for s in str(data_cfg.scenes).split(",") if s.strip()]
   missing = [s for s in wanted if s not in available]
   if missing:
     raise UserError(f"scene(s) {', '.join(missing)} not in {root} (input/{{scene}}_4.jpg); "
                     f"it has {', '.join(available)}")
+  if not wanted and getattr(data_cfg, "synthetic", False):
+    seeds = {str(s) for s in synthetic_seeds(data_cfg)}
+    available = [s for s in available if s in seeds]
   out = wanted or available
   if int(data_cfg.num_scenes) > 0:
     out = out[:int(data_cfg.num_scenes)]
@@ -372,8 +384,7 @@ def dataset_root(config, workdir: str) -> str:
       raise UserError("set --config.data.root=DIR (a folder in the Replica-20 layout)")
     return d.root
   root = d.root or os.path.join(workdir, "suite")
-  seeds = list(range(int(d.synthetic_first_seed),
-                     int(d.synthetic_first_seed) + int(d.synthetic_count)))
+  seeds = synthetic_seeds(d)
   have = set(replica.scenes(root))
   missing = [s for s in seeds if str(s) not in have]
   if missing:
