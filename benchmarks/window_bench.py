@@ -75,12 +75,12 @@ def main():
   for mode in [m.strip() for m in args.modes.split(",") if m.strip()]:
     if mode not in MODES:
       parser.error(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
-    geometry = float(mode.endswith("geometry"))
-    cap = renderer.capacity(scene, cams, window=None if mode == "frame_caps" else crop)
+    geometry = mode.endswith("geometry")
+    # No window when the frame is at most optimise.crop_pixels (crop (0, 0)), as in fit.
+    cap = renderer.capacity(scene, cams,
+                            window=crop if crop[0] and mode != "frame_caps" else None)
     settings = optimise.OptimiseSettings(
-        lrs=(("means", o.lr_means * geometry), ("quats", o.lr_quats * geometry),
-             ("log_scales", o.lr_log_scales * geometry), ("opacity_logits", o.lr_opacity),
-             ("sh", o.lr_sh)),
+        lrs=stages.learning_rates(o, geometry),
         width=cam.width, height=cam.height, tile_size=renderer.tile_size,
         eps2d=renderer.eps2d, tile_capacity=cap.tile_capacity,
         max_intersections=cap.max_intersections, frames_per_iter=0,

@@ -43,7 +43,7 @@ from fd_jax.splatting import rasterizer
 
 __all__ = ["Stream", "stream_key", "host_seed", "Frame", "RunState", "Observation",
            "CompletedView", "PREDICTORS", "make_predictor", "initial_scene", "start",
-           "observe", "complete_view", "lift", "fit"]
+           "observe", "complete_view", "lift", "learning_rates", "fit"]
 
 
 class Stream(enum.IntEnum):
@@ -268,6 +268,15 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
 # --- fit -------------------------------------------------------------------------------
 
 
+def learning_rates(optimise_cfg, geometry: bool = True) -> tuple[tuple[str, float], ...]:
+  """`OptimiseSettings.lrs` from `config.optimise`; `geometry=False` zeroes the means',
+  rotations' and scales' rates (colours and opacities only)."""
+  o, g = optimise_cfg, float(geometry)
+  return (("means", o.lr_means * g), ("quats", o.lr_quats * g),
+          ("log_scales", o.lr_log_scales * g), ("opacity_logits", o.lr_opacity),
+          ("sh", o.lr_sh))
+
+
 def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Array,
         n_slots: int, newest: int = -1, frames_per_iter: int | None = None,
         geometry: bool = True, log: Callable[[str], None] = lambda m: None) -> RunState:
@@ -286,9 +295,7 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   # the intersection list, and the depth sort over the Gaussians that touch it, shrink.
   cap = renderer.capacity(state.scene, cams, window=crop if crop[0] else None)
   settings = optimise.OptimiseSettings(
-      lrs=(("means", o.lr_means * geometry), ("quats", o.lr_quats * geometry),
-           ("log_scales", o.lr_log_scales * geometry), ("opacity_logits", o.lr_opacity),
-           ("sh", o.lr_sh)),
+      lrs=learning_rates(o, geometry),
       width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
       frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
