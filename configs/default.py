@@ -172,7 +172,11 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.optimise.log_every = 10  # Log the L1 loss every this many steps (and the last).
 
   c.render = ml_collections.ConfigDict()
-  c.render.tile_size = 8  # Rasterizer tile side in pixels.
+  # Rasterizer tile side in pixels. 4, not the rasterizer's general default of 8: the
+  # pipeline's per-pixel Gaussians span a few pixels, so smaller tiles evaluate half the
+  # (pixel, Gaussian) pairs for twice the intersections (600x340 photo 74 -> 65 s, the
+  # demo 56 -> 50 s; scenes of larger Gaussians are slower at 4; BENCHMARKS.md).
+  c.render.tile_size = 4
   # Low-pass added to every projected covariance (px^2). 3DGS/gsplat use 0.3; 0.1 keeps
   # per-pixel Gaussians sharper (+3 dB on rotated views of the demo, see README).
   c.render.eps2d = 0.1
