@@ -141,9 +141,7 @@ def _pieces(args, width, height, tile_size, cap, repeats):
       p, width, height, tile_size, cap.max_intersections,
       rast._round_up(cap.tile_capacity, rast.UNROLL)))(proj)  # pylint: disable=protected-access
   rgb = sh_lib.sh_to_color(3, sh, means)
-  table = jnp.concatenate([proj.mean2d, proj.conic, opacities[:, None], rgb,
-                           proj.depth[:, None]], -1)
-  table = jnp.concatenate([table, jnp.zeros((1, rast.NUM_ATTRS))], 0)
+  table = rast._attribute_table(proj, opacities, rgb)  # pylint: disable=protected-access
   pix = rast._pixel_grid(ntx, nty, tile_size, jnp.float32)  # pylint: disable=protected-access
   fwd = jax.jit(rast._forward_loop)  # pylint: disable=protected-access
   out = jax.block_until_ready(fwd(table, gauss_idx, pix, loads))

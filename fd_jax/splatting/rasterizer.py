@@ -398,6 +398,16 @@ def _forward_loop(table, gauss_idx, pix, loads, attrs=None):
   return acc_rgb, acc_z, trans
 
 
+def _attribute_table(proj: Projected, opacities, rgb):
+  """The compositing's per-Gaussian attributes [N + 1, NUM_ATTRS]: mean2d, conic,
+  opacity (0 where culled), rgb, depth; row N is an empty slot (opacity 0, contributes
+  nothing)."""
+  table = jnp.concatenate([
+      proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
+      proj.depth[:, None]], -1)
+  return jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), table.dtype)], 0)
+
+
 @jax.custom_vjp
 def _composite(table, gauss_idx, pix, loads):
   """table [N + 1, 10] per-Gaussian attributes (row N: an empty slot, opacity 0),
@@ -602,11 +612,7 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
   ntx, nty = _tile_grid(width, height, tile_size)
   gauss_idx, loads, overflow, total, max_load = _bin(
       proj, width, height, tile_size, max_intersections, tile_capacity, max_visible)
-  # Row N of the attribute table is an empty slot: opacity 0 contributes nothing.
-  table = jnp.concatenate([
-      proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
-      proj.depth[:, None]], -1)
-  table = jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), dtype)], 0)
+  table = _attribute_table(proj, opacities, rgb)
   pix = _pixel_grid(ntx, nty, tile_size, dtype)
   acc_rgb, acc_z, t_final = _composite(table, gauss_idx, pix, loads)
 
