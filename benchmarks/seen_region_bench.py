@@ -25,7 +25,6 @@ The last column is yaw 0 against I0 itself.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import types
@@ -43,6 +42,7 @@ from fd_jax.completion import merge, reproject, stages  # pylint: disable=wrong-
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
 from fd_jax.data import replica  # pylint: disable=wrong-import-position
 from fd_jax.data import synthetic  # pylint: disable=wrong-import-position
+from fd_jax.evaluation import metrics  # pylint: disable=wrong-import-position
 from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
 from fd_jax.splatting import rasterizer  # pylint: disable=wrong-import-position
 
@@ -57,18 +57,10 @@ class _Parser(argparse.ArgumentParser):
     cli.fail(message)
 
 
-def psnr(a, b, mask) -> float:
-  return float(-10.0 * np.log10(np.mean((a[mask] - b[mask]) ** 2)))
-
-
 def room_rows(seed: int, width: int, height: int, angles) -> dict:
   """{method: [PSNR per angle..., PSNR at yaw 0 against I0]} for one room."""
   room = synthetic.make_room(seed)
-  # The suite's camera (`replica.write_synthetic_suite`): the room's default pose with
-  # Replica's intrinsics scaled to the size.
-  intrinsics = zip(("fx", "fy", "cx", "cy"), replica.scaled_intrinsics(width, height))
-  cam = dataclasses.replace(synthetic.default_camera(width=width, height=height),
-                            **{k: np.float32(v) for k, v in intrinsics})
+  cam = replica.suite_camera(width, height)
   image, depth = synthetic.render_view(room, cam)
   image, depth = np.asarray(image, np.float32), np.asarray(depth, np.float32)
   config = default.get_config()
@@ -94,10 +86,10 @@ def room_rows(seed: int, width: int, height: int, angles) -> dict:
       seen = cv2.erode(seen.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
     hom = reproject.rotation_homography(cam, dst)
     for name, interp in WARPS:  # at yaw 0 a warp is I0 itself: no column
-      rows[name].append(np.nan if a == 0.0 else psnr(
-          cv2.warpPerspective(image, hom, (width, height), flags=interp), gt, seen))
-    rows["r0"].append(psnr(renderer(r0, dst).rgb, gt, seen))
-    rows["r0_order_free"].append(psnr(order_free(dst), gt, seen))
+      rows[name].append(np.nan if a == 0.0 else float(metrics.psnr(
+          cv2.warpPerspective(image, hom, (width, height), flags=interp), gt, seen)))
+    rows["r0"].append(float(metrics.psnr(renderer(r0, dst).rgb, gt, seen)))
+    rows["r0_order_free"].append(float(metrics.psnr(order_free(dst), gt, seen)))
   return rows
 
 

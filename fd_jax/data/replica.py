@@ -24,7 +24,7 @@ from fd_jax.data import io as io_lib
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
-           "require_scenes",
+           "require_scenes", "suite_camera",
            "write_synthetic_suite"]
 
 SIZE = (1200, 680)  # width, height
@@ -76,6 +76,15 @@ def _save_jpeg(path: str, image: np.ndarray) -> None:
     Image.fromarray(io_lib.to_uint8(image)).save(f, format="JPEG", quality=95)
 
 
+def suite_camera(width: int, height: int):
+  """The input camera of every synthetic-suite room: the rooms' default pose with
+  Replica's intrinsics scaled to width x height (what the reader assumes)."""
+  from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
+  intrinsics = zip(("fx", "fy", "cx", "cy"), scaled_intrinsics(width, height))
+  return dataclasses.replace(synthetic.default_camera(width=width, height=height),
+                             **{k: np.float32(v) for k, v in intrinsics})
+
+
 def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 680,
                           supersample: int = 3, only=None) -> list[str]:
   """Writes rooms of `fd_jax.data.synthetic` (one scene per seed) in this layout.
@@ -87,8 +96,7 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
   """
   # Imported here so that reading the layout does not load the room generator.
   from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
-  # The reader scales the Replica intrinsics per axis; render with exactly those.
-  intrinsics = dict(zip(("fx", "fy", "cx", "cy"), scaled_intrinsics(width, height)))
+  cam = suite_camera(width, height)
   captions_file = paths(root, "")["captions"]
   captions = {}
   if os.path.isfile(captions_file):
@@ -103,8 +111,6 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
     ids.append(s)
     if render is not None and s not in render:
       continue
-    cam = dataclasses.replace(synthetic.default_camera(width=width, height=height),
-                              **{k: np.float32(v) for k, v in intrinsics.items()})
     p = paths(root, s)
     image, depth = synthetic.render_view(room, cam, supersample=supersample)
     os.makedirs(os.path.dirname(p["depth"]), exist_ok=True)
