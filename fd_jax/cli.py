@@ -30,6 +30,7 @@ import sys
 from absl import app, flags
 from ml_collections import config_flags
 
+from fd_jax import allocator
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 
@@ -217,5 +218,7 @@ def _guarded(main):
 
 
 def run(main) -> None:
-  """`absl.app.run(main)` with one-line errors (module docstring)."""
+  """`absl.app.run(main)` with one-line errors (module docstring), after
+  `fd_jax.allocator.reuse_freed_memory()`."""
+  allocator.reuse_freed_memory()
   app.run(_guarded(main), flags_parser=_parse_flags)
