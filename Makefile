@@ -12,8 +12,11 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
 
+# Then the native CPU kernels (fd_jax/splatting/native.py), compiled once here rather than
+# at the first render; without a C++ compiler the XLA paths run instead (a warning).
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -e '.[test]'
+	$(BIN)/python -m fd_jax.splatting.native || echo "native CPU kernels not built: the XLA paths will run"
 	touch $@
 
 setup: $(STAMP)

@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import fd_jax
+from fd_jax import allocator
+from fd_jax.splatting import native
 from fd_jax.splatting import rasterizer as rast
 from fd_jax.splatting import sh as sh_lib
 
@@ -143,7 +145,7 @@ def _pieces(args, width, height, tile_size, cap, repeats):
   rgb = sh_lib.sh_to_color(3, sh, means)
   table = rast._attribute_table(proj, opacities, rgb)  # pylint: disable=protected-access
   pix = rast._pixel_grid(ntx, nty, tile_size, jnp.float32)  # pylint: disable=protected-access
-  fwd = jax.jit(rast._forward_loop)  # pylint: disable=protected-access
+  fwd = jax.jit(rast._composite)  # pylint: disable=protected-access
   out = jax.block_until_ready(fwd(table, gauss_idx, pix, loads))
   cot = tuple(jnp.ones_like(o) for o in out)
   bwd = jax.jit(rast._composite_bwd)  # pylint: disable=protected-access
@@ -222,12 +224,15 @@ def main():
   parser.add_argument("--json", action="store_true")
   parser.add_argument("--out", default="", help="also write every row to this JSON file")
   args = parser.parse_args()
+  allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
   device = jax.devices()[0]
   load = os.getloadavg()[0] if hasattr(os, "getloadavg") else -1.0
   peak = measure_peak()
   header = dict(jax=jax.__version__, platform=device.platform, device=device.device_kind,
                 cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
-                tile=args.tile_size, repeats=args.repeats, load_average=round(load, 2), **peak)
+                tile=args.tile_size, kernels=native.backend(),
+                allocator="reuse" if allocator.reuse_freed_memory() else "system",
+                repeats=args.repeats, load_average=round(load, 2), **peak)
   print("# " + "  ".join(f"{k}={v}" for k, v in header.items()), flush=True)
   rows = []
   for name in args.scenes.split(","):

@@ -549,6 +549,8 @@ def test_stable_argsort_is_numpys_stable_argsort(kind):
 def test_int64_keys_give_the_same_lists(monkeypatch):
   # Large frames (tiles x Gaussians >= 2^31) sort int64 (tile, rank) keys; lowering the
   # threshold sends this small scene down that branch: the same image, bit for bit.
+  # (The XLA binning's branch: the native kernels bin without sort keys.)
+  monkeypatch.setenv("FD_JAX_KERNELS", "xla")
   s = random_scene(5, 300, 40, 24)
   kw = dict(tile_capacity=256, max_intersections=8192)
   args = [jnp.asarray(s[k], jnp.float32) for k in

@@ -31,6 +31,11 @@ Pipeline (all static shapes, one compile per shape and capacity):
      1 - alpha) with suffix sums obtained from the forward totals, so memory is
      O(pixels + Gaussians + intersections), never O(pixels x Gaussians).
 
+On the CPU the binning, the compositing (both directions) and the SH colour run as
+native custom calls (`fd_jax.splatting.native`, C++ compiled on first use) that compute
+the same as the XLA code here, ~3x faster end to end; elsewhere, or with
+FD_JAX_KERNELS=xla, the XLA code runs.
+
 Outputs (`RasterOutput`): rgb [H,W,3] premultiplied composite over the background
 (black when None); depth [H,W] EXPECTED camera-z depth normalised by alpha
 (sum a_i T_i z_i / alpha, 0 where alpha < 1e-10); alpha [H,W] accumulated opacity;
@@ -52,6 +57,7 @@ try:
 except ImportError:  # older jax
   _concrete_or_error = jax.core.concrete_or_error
 
+from fd_jax.splatting import native
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import sh as sh_lib
 
@@ -265,6 +271,10 @@ def _bin(proj: Projected, width: int, height: int, tile_size: int, max_intersect
   ntx, nty = _tile_grid(width, height, tile_size)
   n_tiles = ntx * nty
   t0, span, counts = _tile_ranges(proj, width, height, tile_size)
+  if native.backend() == "native":  # the same lists, by counting (no sort)
+    return native.bin_gaussians(
+        t0, span, counts, proj.depth, ntx=ntx, n_tiles=n_tiles, tile_capacity=tile_capacity,
+        max_intersections=max_intersections, max_visible=max_visible)
   total = jnp.sum(counts)
   z = jax.lax.stop_gradient(proj.depth)
   if max_visible and max_visible < n:
@@ -402,27 +412,50 @@ def _attribute_table(proj: Projected, opacities, rgb):
   """The compositing's per-Gaussian attributes [N + 1, NUM_ATTRS]: mean2d, conic,
   opacity (0 where culled), rgb, depth; row N is an empty slot (opacity 0, contributes
   nothing)."""
-  table = jnp.concatenate([
+  # The barrier materialises the columns first: fused into the concatenation, XLA:CPU
+  # recomputed the projection per column (42 ms of a 576x320 forward, against ~4).
+  columns = jax.lax.optimization_barrier((
       proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
-      proj.depth[:, None]], -1)
+      proj.depth[:, None]))
+  table = jnp.concatenate(columns, -1)
   return jnp.concatenate([table, jnp.zeros((1, NUM_ATTRS), table.dtype)], 0)
 
 
 @jax.custom_vjp
 def _composite(table, gauss_idx, pix, loads):
   """table [N + 1, 10] per-Gaussian attributes (row N: an empty slot, opacity 0),
-  gauss_idx [C, T] each tile's sorted list (N past its end), pix [T, P, 2]."""
+  gauss_idx [C, T] each tile's sorted list (N past its end), pix [T, P, 2].
+
+  Runs the native kernels (`native`, XLA:CPU custom calls) or the XLA loops below, as
+  `native.backend()` says when traced; both compute the same."""
+  if native.backend() == "native":
+    return native.forward(table, gauss_idx, pix, loads)
   return _forward_loop(table, gauss_idx, pix, loads)
 
 
 def _composite_fwd(table, gauss_idx, pix, loads):
+  if native.backend() == "native":
+    out = native.forward(table, gauss_idx, pix, loads)
+    return out, (table, gauss_idx, None, pix, loads, out)
   attrs = table[gauss_idx]  # [C, T, 10], read by both loops
   out = _forward_loop(table, gauss_idx, pix, loads, attrs)
   return out, (table, gauss_idx, attrs, pix, loads, out)
 
 
 def _composite_bwd(res, cotangents):
-  table, gauss_idx, attrs, pix, loads, (acc_rgb, acc_z, t_final) = res
+  table, gauss_idx, attrs, pix, loads, outputs = res
+  if attrs is None:  # the native forward ran; its backward sums into the rows itself
+    return (native.backward(table, gauss_idx, pix, loads, outputs, cotangents),
+            None, None, None)
+  grads = _backward_loop(table, gauss_idx, attrs, pix, loads, outputs, cotangents)
+  # grads [C, T, 10]: one row per slot, summed into the Gaussians the slots hold.
+  return jnp.zeros_like(table).at[gauss_idx].add(grads), None, None, None
+
+
+def _backward_loop(table, gauss_idx, attrs, pix, loads, outputs, cotangents):
+  """The compositing's VJP as XLA loops: per-slot gradients [C, T, 10] of the table rows
+  gauss_idx names (replays the forward; no division by T)."""
+  acc_rgb, acc_z, t_final = outputs
   g_rgb, g_z, g_t = cotangents
   n_tiles, n_pix = pix.shape[:2]
   dtype = table.dtype
@@ -473,8 +506,9 @@ def _composite_bwd(res, cotangents):
   init = (jnp.int32(0), jnp.ones((n_tiles, n_pix), dtype), jnp.zeros((n_tiles, n_pix), dtype),
           jnp.zeros((n_tiles, n_pix), bool),
           jnp.zeros(gauss_idx.shape + (NUM_ATTRS,), dtype))
-  grads = jax.lax.while_loop(cond, body, init)[-1]  # [C, T, 10] per slot
-  return jnp.zeros_like(table).at[gauss_idx].add(grads), None, None, None
+  return jax.lax.while_loop(cond, body, init)[-1]
+
+
 
 
 _composite.defvjp(_composite_fwd, _composite_bwd)
@@ -489,6 +523,12 @@ def _concrete(x):
     return _concrete_or_error(None, x)
   except jax.errors.ConcretizationTypeError:
     return None
+
+
+def _rows_finite(x):
+  """[N, k] -> [N] bool, every entry of the row finite. A min over int8: XLA:CPU reduces
+  rows of bools (`all`) ~7x slower (19 vs 2.7 ms over [184320, 48])."""
+  return jnp.min(jnp.isfinite(x).astype(jnp.int8), axis=-1) > 0
 
 
 def _round_up(x: int, multiple: int) -> int:
@@ -579,9 +619,8 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
   # replaced rgb gets a zero cotangent, so the coefficients get 0 x (finite SH basis of
   # the replaced mean), and what the NaN puts into the basis' cotangent is stopped by
   # the mean's `where`.
-  finite = (jnp.isfinite(means).all(-1) & jnp.isfinite(quats).all(-1)
-            & jnp.isfinite(scales).all(-1) & jnp.isfinite(opacities)
-            & jnp.isfinite(colors.reshape(n, -1)).all(-1))
+  finite = (_rows_finite(means) & _rows_finite(quats) & _rows_finite(scales)
+            & jnp.isfinite(opacities) & _rows_finite(colors.reshape(n, -1)))
   means = jnp.where(finite[:, None], means, 0.0)
   quats = jnp.where(finite[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
   scales = jnp.where(finite[:, None], scales, 1.0)
@@ -607,7 +646,9 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, *, width: int
     rgb = colors
   else:
     cam_center = -viewmat[:3, :3].T @ viewmat[:3, 3]
-    rgb = sh_lib.sh_to_color(sh_degree, colors, means - cam_center)
+    sh_to_color = native.sh_to_color if native.backend() == "native" else sh_lib.sh_to_color
+    sh_lib.check_coeffs(sh_degree, colors)
+    rgb = sh_to_color(sh_degree, colors, means - cam_center)
   rgb = jnp.where(finite[:, None], rgb, 0.0)
   ntx, nty = _tile_grid(width, height, tile_size)
   gauss_idx, loads, overflow, total, max_load = _bin(

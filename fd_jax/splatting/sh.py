@@ -48,12 +48,13 @@ def eval_sh(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
 
   One broadcast product and sum over the basis, so the coefficients' gradient is a
   single product (no per-coefficient slices: half the time of a term-by-term sum)."""
-  _check_coeffs(degree, sh)
+  check_coeffs(degree, sh)
   k = (degree + 1) ** 2
   return jnp.sum(sh_basis(degree, dirs)[:, :, None] * sh[:, :k], axis=1)
 
 
-def _check_coeffs(degree: int, sh) -> None:
+def check_coeffs(degree: int, sh) -> None:
+  """Raises ValueError unless 0 <= degree <= 3 and sh is [N, K >= (degree + 1)^2, 3]."""
   if not 0 <= degree <= 3:
     raise ValueError(f"SH degree must be in 0..3, got {degree}")
   k = (degree + 1) ** 2

@@ -1,0 +1,268 @@
+"""The rasterizer's hot loops as native XLA:CPU custom calls (XLA FFI, `native_kernels.cc`).
+
+Three kernels, each what an XLA path of the rasterizer computes, one tile or one
+Gaussian at a time with its state in registers instead of as many XLA:CPU fusions that
+write it out between them (BENCHMARKS.md, "Native CPU kernels"):
+  * `forward` / `backward`: the tile compositing (`rasterizer._forward_loop`,
+    `rasterizer._backward_loop`); the backward sums each slot's gradient into its
+    table row itself (no [C, T, 10] intermediate, no scatter);
+  * `bin_gaussians`: the sorted per-tile lists (`rasterizer._bin`) by one radix sort of
+    the Gaussians' depths and counting, bit-identical to the XLA path's;
+  * `sh_to_color`: the spherical-harmonics colour (`sh.sh_to_color`) with its VJP.
+Same rules, same formulas; results equal to float32 rounding (the lists exactly);
+float32 and float64.
+
+Which path runs (`backend()`), chosen when a render is traced:
+  * the environment variable FD_JAX_KERNELS = `auto` (default), `native` or `xla`;
+  * `auto` takes the native kernels when JAX's default backend is the CPU and they
+    build, the XLA paths otherwise (GPU and TPU always run the XLA paths);
+  * `native` fails with a clear error when the kernels cannot be built.
+
+The kernels are compiled on first use with the machine's C++ compiler ($CXX, else g++,
+else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~10
+s, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
+compiler, jax and CPU>/ and reused from there; `python -m fd_jax.splatting.native`
+builds them ahead of time (`make setup` does). Without a compiler `auto` falls back to
+the XLA paths with one warning. Threads: os.sched_getaffinity (or FD_JAX_NATIVE_THREADS).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import pathlib
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["backend", "available", "build", "bin_gaussians", "forward", "backward",
+           "sh_to_color", "NativeBuildError"]
+
+SOURCE = pathlib.Path(__file__).with_name("native_kernels.cc")
+_FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-Wno-psabi")
+_TARGETS = {
+    ("forward", np.dtype(np.float32)): "FdCompositeForwardF32",
+    ("forward", np.dtype(np.float64)): "FdCompositeForwardF64",
+    ("backward", np.dtype(np.float32)): "FdCompositeBackwardF32",
+    ("backward", np.dtype(np.float64)): "FdCompositeBackwardF64",
+    ("bin", np.dtype(np.float32)): "FdBinF32",
+    ("bin", np.dtype(np.float64)): "FdBinF64",
+    ("sh_forward", np.dtype(np.float32)): "FdShForwardF32",
+    ("sh_forward", np.dtype(np.float64)): "FdShForwardF64",
+    ("sh_backward", np.dtype(np.float32)): "FdShBackwardF32",
+    ("sh_backward", np.dtype(np.float64)): "FdShBackwardF64",
+}
+_log = logging.getLogger(__name__)
+
+
+class NativeBuildError(RuntimeError):
+  """The native kernels could not be compiled or loaded."""
+
+
+def _compiler() -> str | None:
+  for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
+    if name and shutil.which(name):
+      return shutil.which(name)
+  return None
+
+
+def _cpu_signature() -> str:
+  """What -march=native depends on: the CPU's model and flags."""
+  try:
+    text = pathlib.Path("/proc/cpuinfo").read_text()
+    lines = [l for l in text.splitlines() if l.startswith(("flags", "model name", "Features"))]
+    return "\n".join(sorted(set(lines)))
+  except OSError:
+    return platform.processor() or platform.machine()
+
+
+def _cache_dir() -> pathlib.Path:
+  root = os.environ.get("FD_JAX_CACHE_DIR") or os.path.join(
+      os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "fd_jax")
+  return pathlib.Path(root) / "native"
+
+
+def build(verbose: bool = False) -> pathlib.Path:
+  """Compiles (once per source, compiler, jaxlib and CPU) and returns the library path.
+
+  Raises NativeBuildError naming what is missing."""
+  cxx = _compiler()
+  if cxx is None:
+    raise NativeBuildError("no C++ compiler found (set CXX or install g++)")
+  include = jax.ffi.include_dir()
+  try:
+    version = subprocess.run([cxx, "--version"], capture_output=True, text=True,
+                             timeout=60).stdout.splitlines()[:1]
+  except (OSError, subprocess.SubprocessError) as e:
+    raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
+  key = hashlib.sha256("\n".join([
+      SOURCE.read_text(), " ".join(_FLAGS), cxx, *version, jax.__version__,
+      str(include), _cpu_signature(), platform.machine()]).encode()).hexdigest()[:16]
+  out_dir = _cache_dir() / key
+  lib = out_dir / "libfd_jax_kernels.so"
+  if lib.exists():
+    return lib
+  try:
+    out_dir.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    raise NativeBuildError(f"cannot create the kernel cache {out_dir}: {e} "
+                           "(set FD_JAX_CACHE_DIR to a writable folder)") from e
+  # Compile to a private name, then rename: concurrent builders never see a partial file.
+  fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
+  os.close(fd)
+  cmd = [cxx, *_FLAGS, f"-I{include}", str(SOURCE), "-o", tmp]
+  if verbose:
+    print(" ".join(cmd), file=sys.stderr)
+  try:
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+  except (OSError, subprocess.SubprocessError) as e:
+    os.unlink(tmp)
+    raise NativeBuildError(f"compiling {SOURCE.name} failed: {e}") from e
+  if proc.returncode != 0:
+    os.unlink(tmp)
+    first = next((l for l in proc.stderr.splitlines() if "error" in l), proc.stderr[-300:])
+    raise NativeBuildError(f"compiling {SOURCE.name} failed: {first.strip()}")
+  os.replace(tmp, lib)
+  return lib
+
+
+@functools.lru_cache(maxsize=1)
+def _load() -> ctypes.CDLL:
+  """Builds, loads and registers the FFI targets (once per process)."""
+  lib = ctypes.cdll.LoadLibrary(str(build()))
+  for symbol in _TARGETS.values():
+    jax.ffi.register_ffi_target(f"fd_jax_{symbol}", jax.ffi.pycapsule(getattr(lib, symbol)),
+                                platform="cpu")
+  return lib
+
+
+def backend() -> str:
+  """'native' or 'xla': the path a render traced now takes (module docstring)."""
+  choice = os.environ.get("FD_JAX_KERNELS", "auto").strip().lower()
+  if choice not in ("auto", "native", "xla"):
+    raise ValueError(f"FD_JAX_KERNELS must be auto, native or xla, got {choice!r}")
+  if choice == "xla":
+    return "xla"
+  if choice == "auto" and jax.default_backend() != "cpu":
+    return "xla"
+  if choice == "native":
+    _load()  # raises NativeBuildError with the reason
+    return "native"
+  return "native" if available() else "xla"
+
+
+@functools.lru_cache(maxsize=1)
+def available() -> bool:
+  """Whether the native kernels build and load here (warns once when they do not)."""
+  try:
+    _load()
+    return True
+  except NativeBuildError as e:
+    _log.warning("fd_jax: native CPU kernels unavailable (%s); using the XLA paths", e)
+    return False
+
+
+def _threads() -> int:
+  env = os.environ.get("FD_JAX_NATIVE_THREADS")
+  if env:
+    return max(1, int(env))
+  try:
+    return max(1, len(os.sched_getaffinity(0)))
+  except AttributeError:
+    return max(1, os.cpu_count() or 1)
+
+
+def _call(kind, dtype, out_shapes, *args, **attrs):
+  _load()
+  target = f"fd_jax_{_TARGETS[(kind, np.dtype(dtype))]}"
+  # broadcast_all: under vmap every operand gets the batch dims; the kernel loops over them.
+  return jax.ffi.ffi_call(target, out_shapes, vmap_method="broadcast_all")(
+      *args, **{k: np.int64(v) for k, v in attrs.items()})
+
+
+def bin_gaussians(t0, span, counts, z, *, ntx: int, n_tiles: int, tile_capacity: int,
+                  max_intersections: int, max_visible: int | None):
+  """gauss_idx [C, T], kept loads [T], overflow, intersections needed, longest list
+  needed: what rasterizer._bin returns, from its `_tile_ranges` (t0, span, counts) and
+  the camera depths z [N]."""
+  z = jax.lax.stop_gradient(z)
+  shapes = (jax.ShapeDtypeStruct((tile_capacity, n_tiles), jnp.int32),
+            jax.ShapeDtypeStruct((n_tiles,), jnp.int32),
+            jax.ShapeDtypeStruct((3,), jnp.int32))
+  gauss_idx, loads, stats = _call(
+      "bin", z.dtype, shapes, t0.astype(jnp.int32), span.astype(jnp.int32),
+      counts.astype(jnp.int32), z, ntx=ntx, max_intersections=max_intersections,
+      max_visible=max_visible or 0)
+  return gauss_idx, loads, stats[0], stats[1], stats[2]
+
+
+def forward(table, gauss_idx, pix, loads):
+  """acc_rgb [T, P, 3], acc_z [T, P], t_final [T, P] (see rasterizer._forward_loop)."""
+  n_tiles, n_pix = pix.shape[:2]
+  dtype = table.dtype
+  shapes = (jax.ShapeDtypeStruct((n_tiles, n_pix, 3), dtype),
+            jax.ShapeDtypeStruct((n_tiles, n_pix), dtype),
+            jax.ShapeDtypeStruct((n_tiles, n_pix), dtype))
+  return _call("forward", dtype, shapes, table, gauss_idx.astype(jnp.int32), pix,
+               loads.astype(jnp.int32), num_threads=_threads())
+
+
+def backward(table, gauss_idx, pix, loads, outputs, cotangents):
+  """The table's gradient [N + 1, 10] (see rasterizer._composite_bwd)."""
+  dtype = table.dtype
+  shape = jax.ShapeDtypeStruct(table.shape, dtype)
+  return _call("backward", dtype, shape, table, gauss_idx.astype(jnp.int32), pix,
+               loads.astype(jnp.int32), *outputs, *(c.astype(dtype) for c in cotangents),
+               num_threads=_threads())
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def sh_to_color(degree: int, sh, dirs):
+  """Colour [N, 3] = max(SH(dirs) + 0.5, 0) of coefficients sh [N, K, 3] (the first
+  (degree + 1)^2 used) at directions dirs [N, 3]: `sh.sh_to_color`, natively."""
+  return _sh_forward(degree, sh, dirs)
+
+
+def _sh_forward(degree, sh, dirs):
+  shape = jax.ShapeDtypeStruct(dirs.shape, sh.dtype)
+  return _call("sh_forward", sh.dtype, shape, sh, dirs.astype(sh.dtype), degree=degree,
+               num_threads=_threads())
+
+
+def _sh_fwd(degree, sh, dirs):
+  return _sh_forward(degree, sh, dirs), (sh, dirs)
+
+
+def _sh_bwd(degree, res, g_rgb):
+  sh, dirs = res
+  shapes = (jax.ShapeDtypeStruct(sh.shape, sh.dtype), jax.ShapeDtypeStruct(dirs.shape, sh.dtype))
+  g_sh, g_dirs = _call("sh_backward", sh.dtype, shapes, sh, dirs.astype(sh.dtype),
+                       g_rgb.astype(sh.dtype), degree=degree, num_threads=_threads())
+  return g_sh, g_dirs.astype(dirs.dtype)
+
+
+sh_to_color.defvjp(_sh_fwd, _sh_bwd)
+
+
+def main() -> int:
+  """`python -m fd_jax.splatting.native`: builds the kernels ahead of time and prints the
+  library's path (exit 1, with the reason, when they cannot be built)."""
+  try:
+    print(build(verbose=True))
+  except NativeBuildError as e:
+    print(f"fd_jax: native CPU kernels not built: {e}", file=sys.stderr)
+    return 1
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

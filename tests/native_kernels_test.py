@@ -1,0 +1,213 @@
+"""The native CPU kernels (fd_jax.splatting.native) against the XLA paths they replace.
+
+The rasterizer's own tests (reference images, finite-difference gradients, vmap, eager
+autodiff) run with the default `auto` choice, i.e. through these kernels on the CPU;
+here each kernel is compared with its XLA path on the same inputs, and the build and
+backend choice are tested. Skipped, naming why, where the kernels cannot be built.
+"""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from rasterizer_test import edge_case_scene, random_scene
+
+from fd_jax.splatting import native
+from fd_jax.splatting import rasterizer as rast
+from fd_jax.splatting import sh as sh_lib
+
+pytestmark = pytest.mark.skipif(not native.available(), reason="native kernels not buildable here")
+
+KEYS = ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")
+
+
+def _with(monkeypatch, backend, fn, *args):
+  """fn(*args) traced with FD_JAX_KERNELS=backend."""
+  monkeypatch.setenv("FD_JAX_KERNELS", backend)
+  assert native.backend() == backend
+  return fn(*args)
+
+
+def _loss_and_grads(s, width, height, dtype, tile_size, sh_degree=None, **kw):
+  args = [jnp.asarray(s[k], dtype) for k in KEYS]
+  w = jnp.asarray(np.random.default_rng(1).uniform(0, 1, (height, width, 3)), dtype)
+  cap = rast.plan_capacity(*args[:4], args[5], args[6], width=width, height=height,
+                           tile_size=tile_size)
+  kw = dict(dict(tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections), **kw)
+
+  def loss(means, quats, scales, opacities, colors):
+    out = rast.rasterize(means, quats, scales, opacities, colors, args[5], args[6],
+                         width=width, height=height, tile_size=tile_size,
+                         sh_degree=sh_degree, background=jnp.array([0.1, 0.2, 0.3], dtype),
+                         **kw)
+    value = jnp.sum(out.rgb * w) + 0.1 * jnp.sum(out.depth) + jnp.sum(out.alpha ** 2)
+    return value, out
+
+  return lambda: jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2, 3, 4), has_aux=True))(
+      *args[:5])
+
+
+@pytest.mark.parametrize("tile_size", [1, 4, 8, 16])
+@pytest.mark.parametrize("sh_degree", [None, 3])
+def test_native_render_and_gradients_match_xla(monkeypatch, tile_size, sh_degree):
+  width, height = 53, 37
+  s = random_scene(2, 400, width, height, sh_degree=sh_degree)
+  run = _loss_and_grads(s, width, height, np.float32, tile_size, sh_degree)
+  (lx, ox), gx = _with(monkeypatch, "xla", run)
+  (ln, on), gn = _with(monkeypatch, "native", run)
+  np.testing.assert_allclose(on.rgb, ox.rgb, atol=2e-6)
+  np.testing.assert_allclose(on.alpha, ox.alpha, atol=2e-6)
+  np.testing.assert_allclose(on.depth, ox.depth, rtol=1e-5, atol=1e-5)
+  for name in ("overflow", "num_intersections", "max_tile_load"):
+    assert int(getattr(on, name)) == int(getattr(ox, name)), name
+  np.testing.assert_allclose(ln, lx, rtol=1e-5)
+  for a, b in zip(gn, gx):
+    scale = float(np.abs(b).max()) + 1e-12
+    np.testing.assert_allclose(np.asarray(a) / scale, np.asarray(b) / scale, atol=5e-5)
+
+
+def test_native_float64_matches_xla_to_rounding(monkeypatch):
+  width, height = 41, 29
+  with jax.enable_x64(True):
+    s = edge_case_scene(width, height)
+    run = _loss_and_grads(s, width, height, np.float64, 8)
+    (lx, ox), gx = _with(monkeypatch, "xla", run)
+    (ln, on), gn = _with(monkeypatch, "native", run)
+    assert on.rgb.dtype == jnp.float64
+    np.testing.assert_allclose(on.rgb, ox.rgb, atol=1e-12)
+    np.testing.assert_allclose(on.depth, ox.depth, atol=1e-10)
+    for a, b in zip(gn, gx):
+      np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("capacity", [
+    dict(tile_capacity=512, max_intersections=65536),  # everything fits
+    dict(tile_capacity=8, max_intersections=65536),  # tiles overflow
+    dict(tile_capacity=512, max_intersections=2000),  # the intersection list overflows
+    dict(tile_capacity=64, max_intersections=8192, max_visible=700),  # a window's subset
+    dict(tile_capacity=16, max_intersections=3000, max_visible=500),  # all three
+])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_native_binning_is_bit_identical(monkeypatch, capacity, dtype):
+  width, height, tile = 61, 43, 4
+  with jax.enable_x64(dtype == np.float64):
+    s = random_scene(4, 1500, width, height)
+    s["means"][::7, 2] = s["means"][3, 2]  # depth ties: index order must break them
+    args = [jnp.asarray(s[k], dtype) for k in KEYS]
+    proj = rast.project(*args[:4], args[5], args[6], width=width, height=height)
+    cap = rast._round_up(capacity["tile_capacity"], rast.UNROLL)  # pylint: disable=protected-access
+    binned = lambda: jax.jit(lambda p: rast._bin(  # pylint: disable=protected-access
+        p, width, height, tile, capacity["max_intersections"], cap,
+        capacity.get("max_visible")))(proj)
+    want = _with(monkeypatch, "xla", binned)
+    got = _with(monkeypatch, "native", binned)
+  assert int(want[2]) > 0 or capacity["tile_capacity"] == 512
+  for name, a, b in zip(("gauss_idx", "loads", "overflow", "total", "max_load"), got, want):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+
+
+def test_native_vmap_over_cameras_matches_xla(monkeypatch):
+  # The optimiser renders a batch of frames with jax.vmap: the kernels take the batch.
+  width, height = 32, 24
+  s = random_scene(6, 300, width, height)
+  args = [jnp.asarray(s[k], jnp.float32) for k in KEYS]
+  views = jnp.stack([args[5], args[5].at[0, 3].add(0.2), args[5].at[1, 3].add(-0.1)])
+
+  def render(means, viewmat):
+    return rast.rasterize(means, *args[1:5], viewmat, args[6], width=width, height=height,
+                          tile_capacity=256, max_intersections=16384).rgb
+
+  def batch():
+    rgb = jax.jit(jax.vmap(render, in_axes=(None, 0)))(args[0], views)
+    grad = jax.jit(jax.grad(lambda m: jnp.sum(jax.vmap(render, in_axes=(None, 0))(m, views) ** 2)))
+    return rgb, grad(args[0])
+
+  rgb_x, g_x = _with(monkeypatch, "xla", batch)
+  rgb_n, g_n = _with(monkeypatch, "native", batch)
+  np.testing.assert_allclose(rgb_n, rgb_x, atol=2e-6)
+  np.testing.assert_allclose(g_n, g_x, rtol=1e-4, atol=1e-4 * float(jnp.abs(g_x).max()))
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_native_sh_matches_xla(degree, dtype):
+  rng = np.random.default_rng(degree)
+  n = 1000
+  with jax.enable_x64(dtype == np.float64):
+    coeffs = jnp.asarray(0.4 * rng.normal(size=(n, 16, 3)), dtype)  # K = 16 > k for degree < 3
+    dirs = jnp.asarray(rng.normal(size=(n, 3)) * rng.uniform(0.1, 10.0, (n, 1)), dtype)
+    dirs = dirs.at[0].set(0.0)  # a Gaussian at the camera centre
+    weight = jnp.asarray(rng.normal(size=(n, 3)), dtype)
+    tol = dict(rtol=1e-12, atol=1e-12) if dtype == np.float64 else dict(rtol=2e-5, atol=2e-5)
+    color = lambda f: jax.jit(lambda c, d: f(degree, c, d))(coeffs, dirs)
+    np.testing.assert_allclose(color(native.sh_to_color), color(sh_lib.sh_to_color), **tol)
+    grad = lambda f: jax.jit(jax.grad(lambda c, d: jnp.sum(f(degree, c, d) * weight), (0, 1)))
+    got, want = grad(native.sh_to_color)(coeffs, dirs), grad(sh_lib.sh_to_color)(coeffs, dirs)
+    for a, b in zip(got, want):
+      np.testing.assert_allclose(a, b, **tol)
+    assert float(jnp.abs(got[1][0]).max()) == 0.0  # no direction gradient at a zero direction
+
+
+def test_sh_clamp_passes_half_the_gradient_at_zero_like_jnp_maximum():
+  dc = np.float32(-1.7724538)  # float32(C0) * dc is exactly -0.5: the clamp's input is 0
+  assert np.float32(sh_lib.C0) * dc == np.float32(-0.5)
+  coeffs = jnp.zeros((1, 16, 3), jnp.float32).at[0, 0, 0].set(dc)
+  dirs = jnp.array([[0.0, 0.0, 1.0]], jnp.float32)
+  for f in (native.sh_to_color, sh_lib.sh_to_color):
+    g = jax.grad(lambda c: jnp.sum(f(3, c, dirs)))(coeffs)
+    assert float(g[0, 0, 0]) == pytest.approx(0.5 * sh_lib.C0, rel=1e-5)
+
+
+def test_backend_choice(monkeypatch):
+  monkeypatch.setenv("FD_JAX_KERNELS", "xla")
+  assert native.backend() == "xla"
+  monkeypatch.setenv("FD_JAX_KERNELS", "Native ")
+  assert native.backend() == "native"
+  monkeypatch.delenv("FD_JAX_KERNELS")
+  assert native.backend() == ("native" if jax.default_backend() == "cpu" else "xla")
+  monkeypatch.setenv("FD_JAX_KERNELS", "fast")
+  with pytest.raises(ValueError, match="FD_JAX_KERNELS must be auto, native or xla"):
+    native.backend()
+
+
+def test_build_is_cached_and_reports_a_missing_compiler(monkeypatch, tmp_path):
+  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path / "cache"))
+  first = native.build()
+  mtime = first.stat().st_mtime_ns
+  assert native.build() == first and first.stat().st_mtime_ns == mtime  # not rebuilt
+  assert [p.name for p in first.parent.iterdir()] == [first.name]  # no temporary left
+  monkeypatch.setattr(native, "_compiler", lambda: None)
+  with pytest.raises(native.NativeBuildError, match=r"no C\+\+ compiler found"):
+    native.build()
+
+
+def test_a_failed_compile_names_the_error_and_leaves_nothing(monkeypatch, tmp_path):
+  bad = tmp_path / "native_kernels.cc"
+  bad.write_text("this is not C++\n")
+  monkeypatch.setattr(native, "SOURCE", bad)
+  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path / "cache"))
+  with pytest.raises(native.NativeBuildError, match="compiling native_kernels.cc failed: .*error"):
+    native.build()
+  leftovers = [p for p in (tmp_path / "cache").rglob("*") if p.is_file()]
+  assert not leftovers
+
+
+def test_thread_count_follows_the_environment(monkeypatch):
+  monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "1")
+  assert native._threads() == 1  # pylint: disable=protected-access
+  monkeypatch.delenv("FD_JAX_NATIVE_THREADS")
+  assert native._threads() == len(os.sched_getaffinity(0))  # pylint: disable=protected-access
+
+
+def test_native_gradients_are_reproducible_bit_for_bit():
+  # Every thread sums its tiles into its own buffer; tiles go to threads by a fixed rule,
+  # so repeated calls (and the pipeline's seeded runs) give the same bits.
+  width, height = 64, 48
+  s = random_scene(8, 3000, width, height, scale_range=(0.05, 0.4))
+  run = _loss_and_grads(s, width, height, np.float32, 4)
+  first = run()[1]
+  for _ in range(4):
+    for a, b in zip(run()[1], first):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
