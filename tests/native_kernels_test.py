@@ -18,7 +18,12 @@ from fd_jax.splatting import native
 from fd_jax.splatting import rasterizer as rast
 from fd_jax.splatting import sh as sh_lib
 
-pytestmark = pytest.mark.skipif(not native.available(), reason="native kernels not buildable here")
+pytestmark = [
+    pytest.mark.skipif(jax.default_backend() != "cpu", reason="CPU kernels; JAX runs on "
+                       f"{jax.default_backend()}"),
+    pytest.mark.skipif(jax.default_backend() == "cpu" and not native.available(),
+                       reason="native kernels not buildable here (no C++ compiler?)"),
+]
 
 KEYS = ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")
 
@@ -211,3 +216,32 @@ def test_native_gradients_are_reproducible_bit_for_bit():
   for _ in range(4):
     for a, b in zip(run()[1], first):
       np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_without_a_compiler_auto_renders_with_the_xla_paths_and_warns_once(tmp_path):
+  # A fresh process with an empty cache and no compiler on PATH.
+  import subprocess  # pylint: disable=import-outside-toplevel
+  import sys  # pylint: disable=import-outside-toplevel
+  code = """
+import jax.numpy as jnp, numpy as np
+import fd_jax
+from fd_jax.splatting import native
+out = fd_jax.rasterize(jnp.array([[0.0, 0.0, 3.0]]), jnp.array([[1.0, 0, 0, 0]]),
+                       jnp.full((1, 3), 0.3), jnp.array([0.8]), jnp.array([[1.0, 0.5, 0.2]]),
+                       jnp.eye(4), jnp.array([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]),
+                       width=16, height=16)
+fd_jax.rasterize(jnp.array([[0.1, 0.0, 3.0]]), jnp.array([[1.0, 0, 0, 0]]),
+                 jnp.full((1, 3), 0.3), jnp.array([0.8]), jnp.array([[1.0, 0.5, 0.2]]),
+                 jnp.eye(4), jnp.array([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]),
+                 width=16, height=16)
+print(native.backend(), round(float(out.alpha.max()), 3))
+"""
+  env = dict(os.environ, PATH=str(tmp_path), FD_JAX_CACHE_DIR=str(tmp_path / "cache"))
+  env.pop("CXX", None)
+  env.pop("FD_JAX_KERNELS", None)
+  proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  assert proc.returncode == 0, proc.stderr
+  backend, alpha = proc.stdout.split()
+  assert backend == "xla" and 0.7 < float(alpha) <= 0.8  # rendered: opacity 0.8 at the centre
+  assert proc.stderr.count("native CPU kernels unavailable (no C++ compiler found") == 1
