@@ -28,6 +28,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
+from fd_jax import allocator  # pylint: disable=wrong-import-position
 from fd_jax.completion import (  # pylint: disable=wrong-import-position
     pipeline, reproject, schedule, stages)
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
@@ -87,6 +88,7 @@ def main():
   parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                       help="config overrides, e.g. optimise.iters=5")
   args = parser.parse_args()
+  allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
   names = [p.strip() for p in args.photos.split(",") if p.strip()]
   unknown = sorted(set(names) - set(PHOTOS))
   if unknown:

@@ -19,7 +19,7 @@ import resource
 import statistics
 import time
 
-from fd_jax import cli
+from fd_jax import allocator, cli
 from fd_jax.data import inputs
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
@@ -56,7 +56,9 @@ def _parse_args(argv=None):
 
 def main():
   try:
-    _bench(_parse_args())
+    args = _parse_args()
+    allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
+    _bench(args)
   except UserError as e:
     cli.fail(str(e))
 

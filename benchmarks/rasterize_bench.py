@@ -1,7 +1,9 @@
 """Rasterizer benchmark: median forward and forward+backward times after compilation.
 
 Usage:  python benchmarks/rasterize_bench.py [--repeats 7] [--scenes 2k_128,...] [--json]
-                                            [--out results.json]
+                                            [--tile-size 8] [--out results.json]
+        FD_JAX_KERNELS=xla (the XLA paths instead of the native CPU kernels) and
+        FD_JAX_MALLOC=system (glibc's default allocator) give the baselines.
 
 Scenes (issue #2): random Gaussians with z ~ U[2, 6], x, y ~ U[-0.6 z, 0.6 z], scales
 log-uniform in [0.02, 0.15], quats ~ N(0, 1), opacity sigmoid(N(0, 1)), SH degree 3
@@ -13,9 +15,10 @@ Replica's full 1200x680 (816,000 Gaussians).
 
 Besides wall times (medians after compilation) each row has: the compositing pieces
 timed on their own (`composite_fwd_ms`, `composite_bwd_ms`), ns per evaluated
-(pixel, Gaussian slot) pair of each (the lock-step loop evaluates every pixel of every
-tile for each slot up to the longest tile list; an upper bound where every pixel
-saturates earlier, as in 100k_256), the implied GFLOP/s (FLOPS_PER_PAIR_*) and its
+(pixel, Gaussian slot) pair of each (the XLA loop runs in lock step, every pixel of every
+tile for each slot up to the longest tile list; the native kernel runs each tile's own
+list, pairs = pixels per tile x sum of loads; both upper bounds where pixels saturate
+earlier, as in 100k_256), the implied GFLOP/s (FLOPS_PER_PAIR_*) and its
 fraction of the matmul peak, XLA's memory for the jitted
 forward+backward (arguments + outputs + temporaries, from `memory_analysis`) and the
 process's peak RSS so far. The first line is the machine's measured float32 peak:
@@ -153,7 +156,10 @@ def _pieces(args, width, height, tile_size, cap, repeats):
   _, res = jax.jit(rast._composite_fwd)(table, gauss_idx, pix, loads)  # pylint: disable=protected-access
   jax.block_until_ready(bwd(res, cot))
   steps = rast._round_up(int(jnp.max(loads)), rast.UNROLL)  # pylint: disable=protected-access
-  pairs = steps * ntx * nty * tile_size * tile_size
+  if native.backend() == "native":  # each tile runs its own list (and stops early)
+    pairs = int(jnp.sum(loads)) * tile_size * tile_size
+  else:  # lock step: every tile for every slot up to the longest list
+    pairs = steps * ntx * nty * tile_size * tile_size
   fwd_ms = _median_ms(lambda: fwd(table, gauss_idx, pix, loads), repeats)
   bwd_ms = _median_ms(lambda: bwd(res, cot), repeats)
   return fwd_ms, bwd_ms, pairs

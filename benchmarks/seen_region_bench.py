@@ -36,6 +36,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
+from fd_jax import allocator  # pylint: disable=wrong-import-position
 from fd_jax import cli  # pylint: disable=wrong-import-position
 from fd_jax.completion import predictor as predictor_lib  # pylint: disable=wrong-import-position
 from fd_jax.completion import merge, reproject, stages  # pylint: disable=wrong-import-position
@@ -99,6 +100,7 @@ def main():
   parser.add_argument("--size", default="1200x680", metavar="WxH")
   parser.add_argument("--angles", default="-30,-10,10,30", help="yaw angles in degrees")
   args = parser.parse_args()
+  allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
   try:
     width, height = (int(v) for v in args.size.lower().split("x"))
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
