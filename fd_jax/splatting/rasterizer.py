@@ -33,7 +33,7 @@ Pipeline (all static shapes, one compile per shape and capacity):
 
 On the CPU the binning, the compositing (both directions) and the SH colour run as
 native custom calls (`fd_jax.splatting.native`, C++ compiled on first use) that compute
-the same as the XLA code here, ~3x faster end to end; elsewhere, or with
+the same as the XLA code here (forward + backward ~4x faster); elsewhere, or with
 FD_JAX_KERNELS=xla, the XLA code runs.
 
 Outputs (`RasterOutput`): rgb [H,W,3] premultiplied composite over the background
