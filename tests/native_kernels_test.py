@@ -245,3 +245,18 @@ print(native.backend(), round(float(out.alpha.max()), 3))
   backend, alpha = proc.stdout.split()
   assert backend == "xla" and 0.7 < float(alpha) <= 0.8  # rendered: opacity 0.8 at the centre
   assert proc.stderr.count("native CPU kernels unavailable (no C++ compiler found") == 1
+
+
+def test_insisting_on_native_without_a_compiler_is_a_one_line_user_error(monkeypatch, tmp_path):
+  from fd_jax.errors import UserError  # pylint: disable=import-outside-toplevel
+  monkeypatch.setenv("FD_JAX_KERNELS", "native")
+  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path))
+  monkeypatch.setattr(native, "_compiler", lambda: None)
+  native._load.cache_clear()  # pylint: disable=protected-access
+  try:
+    with pytest.raises(UserError, match=r"FD_JAX_KERNELS=native, but the native CPU kernels "
+                       r"cannot be built: no C\+\+ compiler found .*; use auto or xla"):
+      native.backend()
+  finally:
+    monkeypatch.undo()
+    native._load()  # pylint: disable=protected-access  (registered again from the cache)

@@ -16,7 +16,8 @@ Which path runs (`backend()`), chosen when a render is traced:
   * the environment variable FD_JAX_KERNELS = `auto` (default), `native` or `xla`;
   * `auto` takes the native kernels when JAX's default backend is the CPU and they
     build, the XLA paths otherwise (GPU and TPU always run the XLA paths);
-  * `native` fails with a clear error when the kernels cannot be built.
+  * `native` fails with a clear error (`UserError`: the programs print one line) when
+    the kernels cannot be built or JAX does not run on the CPU.
 
 The kernels are compiled on first use with the machine's C++ compiler ($CXX, else g++,
 else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~10
@@ -43,6 +44,8 @@ import tempfile
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from fd_jax.errors import UserError
 
 __all__ = ["backend", "available", "build", "bin_gaussians", "forward", "backward",
            "sh_to_color", "NativeBuildError"]
@@ -149,13 +152,20 @@ def backend() -> str:
   """'native' or 'xla': the path a render traced now takes (module docstring)."""
   choice = os.environ.get("FD_JAX_KERNELS", "auto").strip().lower()
   if choice not in ("auto", "native", "xla"):
-    raise ValueError(f"FD_JAX_KERNELS must be auto, native or xla, got {choice!r}")
+    raise UserError(f"FD_JAX_KERNELS must be auto, native or xla, got {choice!r}")
   if choice == "xla":
     return "xla"
   if choice == "auto" and jax.default_backend() != "cpu":
     return "xla"
   if choice == "native":
-    _load()  # raises NativeBuildError with the reason
+    if jax.default_backend() != "cpu":
+      raise UserError("FD_JAX_KERNELS=native runs on the CPU only, but JAX's default backend "
+                      f"is {jax.default_backend()}; use auto or xla")
+    try:
+      _load()
+    except NativeBuildError as e:
+      raise UserError(f"FD_JAX_KERNELS=native, but the native CPU kernels cannot be built: {e}; "
+                      "use auto or xla") from e
     return "native"
   return "native" if available() else "xla"
 
