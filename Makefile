@@ -16,7 +16,8 @@ $(BIN)/python:
 # at the first render; without a C++ compiler the XLA paths run instead (a warning).
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -e '.[test]'
-	$(BIN)/python -m fd_jax.splatting.native || echo "native CPU kernels not built: the XLA paths will run"
+	$(BIN)/python -c 'from fd_jax.splatting import native; raise SystemExit(native.main())' \
+	  || echo "native CPU kernels not built: the XLA paths will run"
 	touch $@
 
 setup: $(STAMP)

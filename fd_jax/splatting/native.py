@@ -22,8 +22,8 @@ Which path runs (`backend()`), chosen when a render is traced:
 The kernels are compiled on first use with the machine's C++ compiler ($CXX, else g++,
 else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~10
 s, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
-compiler, jax and CPU>/ and reused from there; `python -m fd_jax.splatting.native`
-builds them ahead of time (`make setup` does). Without a compiler `auto` falls back to
+compiler, jax and CPU>/ and reused from there; `main()` builds them ahead of time
+(`make setup` does). Without a compiler `auto` falls back to
 the XLA paths with one warning. Threads: os.sched_getaffinity (or FD_JAX_NATIVE_THREADS).
 """
 
@@ -264,15 +264,11 @@ sh_to_color.defvjp(_sh_fwd, _sh_bwd)
 
 
 def main() -> int:
-  """`python -m fd_jax.splatting.native`: builds the kernels ahead of time and prints the
-  library's path (exit 1, with the reason, when they cannot be built)."""
+  """Builds the kernels ahead of time and prints the library's path; returns 1 (with
+  the reason on stderr) when they cannot be built. `make setup` runs it."""
   try:
     print(build(verbose=True))
   except NativeBuildError as e:
     print(f"fd_jax: native CPU kernels not built: {e}", file=sys.stderr)
     return 1
   return 0
-
-
-if __name__ == "__main__":
-  sys.exit(main())
