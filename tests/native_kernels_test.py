@@ -204,6 +204,9 @@ def test_thread_count_follows_the_environment(monkeypatch):
   assert native._threads() == 1  # pylint: disable=protected-access
   monkeypatch.delenv("FD_JAX_NATIVE_THREADS")
   assert native._threads() == len(os.sched_getaffinity(0))  # pylint: disable=protected-access
+  monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "two")
+  with pytest.raises(ValueError, match="FD_JAX_NATIVE_THREADS must be a positive integer"):
+    native._threads()  # pylint: disable=protected-access
 
 
 def test_native_gradients_are_reproducible_bit_for_bit():
@@ -260,3 +263,17 @@ def test_insisting_on_native_without_a_compiler_is_a_one_line_user_error(monkeyp
   finally:
     monkeypatch.undo()
     native._load()  # pylint: disable=protected-access  (registered again from the cache)
+
+
+def test_a_damaged_cached_library_is_a_clear_build_error(monkeypatch, tmp_path):
+  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path))
+  lib = native.build()
+  lib.write_bytes(b"not a shared object")
+  native._load.cache_clear()  # pylint: disable=protected-access
+  try:
+    with pytest.raises(native.NativeBuildError, match="cannot load .*delete it to rebuild"):
+      native._load()  # pylint: disable=protected-access
+  finally:
+    monkeypatch.undo()
+    native._load.cache_clear()  # pylint: disable=protected-access
+    native._load()  # pylint: disable=protected-access

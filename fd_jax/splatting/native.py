@@ -22,9 +22,9 @@ Which path runs (`backend()`), chosen when a render is traced:
 The kernels are compiled on first use with the machine's C++ compiler ($CXX, else g++,
 else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~10
 s, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
-compiler, jax and CPU>/ and reused from there; `main()` builds them ahead of time
-(`make setup` does). Without a compiler `auto` falls back to
-the XLA paths with one warning. Threads: os.sched_getaffinity (or FD_JAX_NATIVE_THREADS).
+compiler, jax, its FFI headers and CPU>/ and reused from there; `main()` builds them
+ahead of time (`make setup` does). Without a compiler `auto` falls back to the XLA
+paths with one warning. Threads: os.sched_getaffinity (or FD_JAX_NATIVE_THREADS).
 """
 
 from __future__ import annotations
@@ -95,7 +95,8 @@ def _cache_dir() -> pathlib.Path:
 
 
 def build(verbose: bool = False) -> pathlib.Path:
-  """Compiles (once per source, compiler, jaxlib and CPU) and returns the library path.
+  """Compiles (once per source, compiler, jax and its FFI headers, and CPU) and returns
+  the library path.
 
   Raises NativeBuildError naming what is missing."""
   cxx = _compiler()
@@ -107,9 +108,11 @@ def build(verbose: bool = False) -> pathlib.Path:
                              timeout=60).stdout.splitlines()[:1]
   except (OSError, subprocess.SubprocessError) as e:
     raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
+  headers = sorted(pathlib.Path(include, "xla", "ffi", "api").glob("*.h"))
   key = hashlib.sha256("\n".join([
       SOURCE.read_text(), " ".join(_FLAGS), cxx, *version, jax.__version__,
-      str(include), _cpu_signature(), platform.machine()]).encode()).hexdigest()[:16]
+      *(h.read_text(errors="replace") for h in headers), _cpu_signature(),
+      platform.machine()]).encode()).hexdigest()[:16]
   out_dir = _cache_dir() / key
   lib = out_dir / "libfd_jax_kernels.so"
   if lib.exists():
@@ -141,10 +144,14 @@ def build(verbose: bool = False) -> pathlib.Path:
 @functools.lru_cache(maxsize=1)
 def _load() -> ctypes.CDLL:
   """Builds, loads and registers the FFI targets (once per process)."""
-  lib = ctypes.cdll.LoadLibrary(str(build()))
-  for symbol in _TARGETS.values():
-    jax.ffi.register_ffi_target(f"fd_jax_{symbol}", jax.ffi.pycapsule(getattr(lib, symbol)),
-                                platform="cpu")
+  path = build()
+  try:
+    lib = ctypes.cdll.LoadLibrary(str(path))
+    handlers = {symbol: getattr(lib, symbol) for symbol in _TARGETS.values()}
+  except (OSError, AttributeError) as e:  # a damaged cache entry: delete it to rebuild
+    raise NativeBuildError(f"cannot load {path}: {e} (delete it to rebuild)") from e
+  for symbol, handler in handlers.items():
+    jax.ffi.register_ffi_target(f"fd_jax_{symbol}", jax.ffi.pycapsule(handler), platform="cpu")
   return lib
 
 
@@ -182,9 +189,11 @@ def available() -> bool:
 
 
 def _threads() -> int:
-  env = os.environ.get("FD_JAX_NATIVE_THREADS")
+  env = os.environ.get("FD_JAX_NATIVE_THREADS", "").strip()
   if env:
-    return max(1, int(env))
+    if not env.isdigit() or int(env) < 1:
+      raise UserError(f"FD_JAX_NATIVE_THREADS must be a positive integer, got {env!r}")
+    return int(env)
   try:
     return max(1, len(os.sched_getaffinity(0)))
   except AttributeError:
