@@ -192,23 +192,42 @@ struct Terms {
   }
 };
 
-inline int64_t Row(const int32_t* ids, const Geometry& g, int64_t k, int64_t t) {
-  return std::min<int64_t>(std::max<int32_t>(ids[k * g.tiles + t], 0), g.rows - 1);
-}
+// The compositing's operands shared by both directions, and one tile's view of them.
+template <typename R>
+struct Lists {
+  Geometry g;
+  const R* table;        // [B, N + 1, 10]
+  const int32_t* idx;    // [B, C, T]
+  const int32_t* loads;  // [B, T]
+  const R* pix;          // [B, T, P, 2]
+
+  struct Tile {
+    int64_t t, base, load;  // tile, its first pixel in [B * T * P], its list's length
+    const R* table;
+    const int32_t* ids;
+  };
+
+  // Tile `item` (of B * T): resets s to its pixels and returns its view.
+  Tile Start(int64_t item, TileState<R>& s) const {
+    const int64_t b = item / g.tiles, t = item % g.tiles;
+    s.Reset(g.pixels, pix + item * g.pixels * 2);
+    return Tile{t, item * g.pixels, std::min<int64_t>(loads[item], g.slots),
+                table + b * g.rows * kAttrs, idx + b * g.slots * g.tiles};
+  }
+
+  // The attributes of slot k of the tile (row N, an empty slot, past its list).
+  const R* Attr(const Tile& tile, int64_t k) const {
+    const int64_t row = tile.ids[k * g.tiles + tile.t];
+    return tile.table + std::min<int64_t>(std::max<int64_t>(row, 0), g.rows - 1) * kAttrs;
+  }
+};
 
 template <typename R>
-void ForwardTile(const Geometry& g, const R* table, const int32_t* idx, const int32_t* loads,
-                 const R* pix, R* out_rgb, R* out_z, R* out_t, int64_t item,
+void ForwardTile(const Lists<R>& in, R* out_rgb, R* out_z, R* out_t, int64_t item,
                  TileState<R>& s) {
-  using V = typename Simd<R>::V;
-  const int64_t b = item / g.tiles, t = item % g.tiles;
-  const int64_t P = g.pixels;
-  s.Reset(P, pix + (b * g.tiles + t) * P * 2);
-  const R* tab = table + b * g.rows * kAttrs;
-  const int32_t* ids = idx + b * g.slots * g.tiles;
-  const int64_t load = std::min<int64_t>(loads[b * g.tiles + t], g.slots);
-  for (int64_t k = 0; k < load; ++k) {
-    const R* a = tab + Row(ids, g, k, t) * kAttrs;
+  const auto tile = in.Start(item, s);
+  for (int64_t k = 0; k < tile.load; ++k) {
+    const R* a = in.Attr(tile, k);
     for (int64_t c = 0; c < s.chunks; ++c) {
       const Terms<R> m(a, s.px[c], s.py[c], s.trans[c], s.done[c]);
       s.c0[c] += m.w * a[6];
@@ -220,7 +239,7 @@ void ForwardTile(const Geometry& g, const R* table, const int32_t* idx, const in
     }
     if ((k & 3) == 3 && s.AllDone()) break;
   }
-  const int64_t base = (b * g.tiles + t) * P;
+  const int64_t base = tile.base, P = in.g.pixels;
   for (int64_t p = 0; p < P; ++p) {
     const int64_t c = p / kLanes, l = p % kLanes;
     out_rgb[3 * (base + p)] = s.c0[c][l];
@@ -232,16 +251,13 @@ void ForwardTile(const Geometry& g, const R* table, const int32_t* idx, const in
 }
 
 template <typename R>
-void BackwardTile(const Geometry& g, const R* table, const int32_t* idx, const int32_t* loads,
-                  const R* pix, const R* acc_rgb, const R* acc_z, const R* t_final,
+void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R* t_final,
                   const R* g_rgb, const R* g_z, const R* g_t, R* grads, int64_t item,
                   TileState<R>& s) {
   // grads [B, N + 1, 10]: this thread's table gradient, slot sums added to their rows.
   using V = typename Simd<R>::V;
-  const int64_t b = item / g.tiles, t = item % g.tiles;
-  const int64_t P = g.pixels;
-  s.Reset(P, pix + (b * g.tiles + t) * P * 2);
-  const int64_t base = (b * g.tiles + t) * P;
+  const auto tile = in.Start(item, s);
+  const int64_t base = tile.base, P = in.g.pixels;
   for (int64_t p = 0; p < P; ++p) {
     const int64_t i = base + p, c = p / kLanes, l = p % kLanes;
     s.gr[c][l] = g_rgb[3 * i];
@@ -253,14 +269,11 @@ void BackwardTile(const Geometry& g, const R* table, const int32_t* idx, const i
                      g_rgb[3 * i + 2] * acc_rgb[3 * i + 2]) +
                     g_z[i] * acc_z[i] + g_t[i] * t_final[i];
   }
-  const R* tab = table + b * g.rows * kAttrs;
-  const int32_t* ids = idx + b * g.slots * g.tiles;
-  R* out = grads + b * g.rows * kAttrs;
-  const int64_t load = std::min<int64_t>(loads[b * g.tiles + t], g.slots);
+  R* out = grads + (tile.table - in.table);  // this batch element's rows
   std::vector<V>& prefix = s.c0;
-  for (int64_t k = 0; k < load; ++k) {
-    const int64_t row = Row(ids, g, k, t);
-    const R* a = tab + row * kAttrs;
+  for (int64_t k = 0; k < tile.load; ++k) {
+    const R* a = in.Attr(tile, k);
+    const int64_t row = (a - tile.table) / kAttrs;
     V acc[kAttrs] = {};  // the ten gradient sums, per lane
     for (int64_t c = 0; c < s.chunks; ++c) {
       const Terms<R> m(a, s.px[c], s.py[c], s.trans[c], s.done[c]);
@@ -290,18 +303,25 @@ void BackwardTile(const Geometry& g, const R* table, const int32_t* idx, const i
 }
 
 template <ffi::DataType DT>
-Geometry GeometryOf(const ffi::Buffer<DT>& table, const ffi::Buffer<ffi::S32>& idx,
-                    const ffi::Buffer<DT>& pix) {
+ffi::Error ReadLists(const ffi::Buffer<DT>& table, const ffi::Buffer<ffi::S32>& idx,
+                     const ffi::Buffer<DT>& pix, const ffi::Buffer<ffi::S32>& loads,
+                     Lists<ffi::NativeType<DT>>* in) {
   const auto td = table.dimensions();
   const auto id = idx.dimensions();
   const auto pd = pix.dimensions();
-  Geometry g;
+  if (td.size() < 2 || td.back() != kAttrs || id.size() < 2 || pd.size() < 2)
+    return ffi::Error::InvalidArgument("composite: table must be [..., N + 1, 10]");
+  Geometry& g = in->g;
   g.rows = td[td.size() - 2];
   g.slots = id[id.size() - 2];
   g.tiles = id[id.size() - 1];
   g.pixels = pd[pd.size() - 2];
   g.batch = static_cast<int64_t>(idx.element_count()) / std::max<int64_t>(1, g.slots * g.tiles);
-  return g;
+  in->table = table.typed_data();
+  in->idx = idx.typed_data();
+  in->loads = loads.typed_data();
+  in->pix = pix.typed_data();
+  return ffi::Error::Success();
 }
 
 template <ffi::DataType DT>
@@ -310,19 +330,14 @@ ffi::Error Forward(ffi::Buffer<DT> table, ffi::Buffer<ffi::S32> idx, ffi::Buffer
                    ffi::ResultBuffer<DT> acc_z, ffi::ResultBuffer<DT> t_final,
                    int64_t num_threads) {
   using R = ffi::NativeType<DT>;
-  const Geometry g = GeometryOf(table, idx, pix);
-  if (table.dimensions().back() != kAttrs)
-    return ffi::Error::InvalidArgument("composite: table must be [..., N + 1, 10]");
-  const R* tab = table.typed_data();
-  const int32_t* ids = idx.typed_data();
-  const int32_t* ld = loads.typed_data();
-  const R* px = pix.typed_data();
+  Lists<R> in;
+  if (auto error = ReadLists(table, idx, pix, loads, &in); error.failure()) return error;
   R* rgb = acc_rgb->typed_data();
   R* z = acc_z->typed_data();
   R* tr = t_final->typed_data();
-  ParallelFor(g.batch * g.tiles, num_threads, [&](int64_t item, int64_t) {
+  ParallelFor(in.g.batch * in.g.tiles, num_threads, [&](int64_t item, int64_t) {
     thread_local TileState<R> s;
-    ForwardTile<R>(g, tab, ids, ld, px, rgb, z, tr, item, s);
+    ForwardTile<R>(in, rgb, z, tr, item, s);
   });
   return ffi::Error::Success();
 }
@@ -334,13 +349,9 @@ ffi::Error Backward(ffi::Buffer<DT> table, ffi::Buffer<ffi::S32> idx, ffi::Buffe
                     ffi::Buffer<DT> g_z, ffi::Buffer<DT> g_t, ffi::ResultBuffer<DT> grads,
                     int64_t num_threads) {
   using R = ffi::NativeType<DT>;
-  const Geometry g = GeometryOf(table, idx, pix);
-  if (table.dimensions().back() != kAttrs)
-    return ffi::Error::InvalidArgument("composite: table must be [..., N + 1, 10]");
-  const R* tab = table.typed_data();
-  const int32_t* ids = idx.typed_data();
-  const int32_t* ld = loads.typed_data();
-  const R* px = pix.typed_data();
+  Lists<R> in;
+  if (auto error = ReadLists(table, idx, pix, loads, &in); error.failure()) return error;
+  const Geometry& g = in.g;
   const R *ar = acc_rgb.typed_data(), *az = acc_z.typed_data(), *at = t_final.typed_data();
   const R *gr = g_rgb.typed_data(), *gz = g_z.typed_data(), *gt = g_t.typed_data();
   // Thread 0 accumulates into the output, every other thread into a zeroed buffer of
@@ -354,7 +365,7 @@ ffi::Error Backward(ffi::Buffer<DT> table, ffi::Buffer<ffi::S32> idx, ffi::Buffe
   ParallelFor(g.batch * g.tiles, threads, [&](int64_t item, int64_t thread) {
     thread_local TileState<R> s;
     R* dst = thread == 0 ? out : extra[thread - 1].data();
-    BackwardTile<R>(g, tab, ids, ld, px, ar, az, at, gr, gz, gt, dst, item, s);
+    BackwardTile<R>(in, ar, az, at, gr, gz, gt, dst, item, s);
   }, /*fixed=*/true);
   for (const auto& buf : extra)
     for (int64_t i = 0; i < size; ++i) out[i] += buf[i];
@@ -570,17 +581,21 @@ void BasisGrad(int degree, const Unit<R>& u, const R* gb, R* g) {
   g[2] = gz;
 }
 
+// The basis b [16] at u and the colour before its clamp, pre [3] = SH + 0.5.
 template <typename R>
-void ShForwardOne(int degree, int64_t k_total, const R* sh, const R* dir, R* rgb) {
-  const int kk = (degree + 1) * (degree + 1);
-  const Unit<R> u(dir);
-  R b[16];
+void ShPreClamp(int degree, const R* sh, const Unit<R>& u, R* b, R* pre) {
   Basis(degree, u, b);
   R acc[3] = {0, 0, 0};
-  for (int k = 0; k < kk; ++k)
+  for (int k = 0; k < (degree + 1) * (degree + 1); ++k)
     for (int c = 0; c < 3; ++c) acc[c] += b[k] * sh[3 * k + c];
-  (void)k_total;
-  for (int c = 0; c < 3; ++c) rgb[c] = std::max(acc[c] + R(0.5), R(0));
+  for (int c = 0; c < 3; ++c) pre[c] = acc[c] + R(0.5);
+}
+
+template <typename R>
+void ShForwardOne(int degree, const R* sh, const R* dir, R* rgb) {
+  R b[16], pre[3];
+  ShPreClamp(degree, sh, Unit<R>(dir), b, pre);
+  for (int c = 0; c < 3; ++c) rgb[c] = std::max(pre[c], R(0));
 }
 
 template <typename R>
@@ -588,16 +603,10 @@ void ShBackwardOne(int degree, int64_t k_total, const R* sh, const R* dir, const
                    R* g_sh, R* g_dir) {
   const int kk = (degree + 1) * (degree + 1);
   const Unit<R> u(dir);
-  R b[16];
-  Basis(degree, u, b);
-  R acc[3] = {0, 0, 0};
-  for (int k = 0; k < kk; ++k)
-    for (int c = 0; c < 3; ++c) acc[c] += b[k] * sh[3 * k + c];
-  R gp[3];
-  for (int c = 0; c < 3; ++c) {
-    const R pre = acc[c] + R(0.5);
-    gp[c] = pre > R(0) ? g[c] : (pre == R(0) ? R(0.5) * g[c] : R(0));
-  }
+  R b[16], pre[3], gp[3];
+  ShPreClamp(degree, sh, u, b, pre);
+  for (int c = 0; c < 3; ++c)
+    gp[c] = pre[c] > R(0) ? g[c] : (pre[c] == R(0) ? R(0.5) * g[c] : R(0));
   R gb[16];
   for (int k = 0; k < kk; ++k) {
     gb[k] = R(0);
@@ -633,7 +642,7 @@ ffi::Error ShForward(ffi::Buffer<DT> sh, ffi::Buffer<DT> dirs, ffi::ResultBuffer
   auto* out = rgb->typed_data();
   ParallelFor((n + kShBlock - 1) / kShBlock, num_threads, [&](int64_t blk, int64_t) {
     for (int64_t i = blk * kShBlock; i < std::min(n, (blk + 1) * kShBlock); ++i)
-      ShForwardOne(static_cast<int>(degree), k_total, s + i * k_total * 3, d + 3 * i, out + 3 * i);
+      ShForwardOne(static_cast<int>(degree), s + i * k_total * 3, d + 3 * i, out + 3 * i);
   });
   return ffi::Error::Success();
 }
@@ -660,23 +669,23 @@ ffi::Error ShBackward(ffi::Buffer<DT> sh, ffi::Buffer<DT> dirs, ffi::Buffer<DT> 
 
 }  // namespace
 
+// The compositing's operands (Lists): table, gauss_idx, pix, loads.
+#define FD_LISTS_ARGS(DT)                                                       \
+  .Arg<ffi::Buffer<DT>>()                                                       \
+      .Arg<ffi::Buffer<ffi::S32>>()                                             \
+      .Arg<ffi::Buffer<DT>>()                                                   \
+      .Arg<ffi::Buffer<ffi::S32>>()
+
 #define FD_FORWARD_BINDING(DT)                                                  \
-  ffi::Ffi::Bind()                                                              \
-      .Arg<ffi::Buffer<DT>>()                                                   \
-      .Arg<ffi::Buffer<ffi::S32>>()                                             \
-      .Arg<ffi::Buffer<DT>>()                                                   \
-      .Arg<ffi::Buffer<ffi::S32>>()                                             \
+  ffi::Ffi::Bind() FD_LISTS_ARGS(DT)                                            \
       .Ret<ffi::Buffer<DT>>()                                                   \
       .Ret<ffi::Buffer<DT>>()                                                   \
       .Ret<ffi::Buffer<DT>>()                                                   \
       .Attr<int64_t>("num_threads")
 
+// + acc_rgb, acc_z, t_final and their cotangents.
 #define FD_BACKWARD_BINDING(DT)                                                 \
-  ffi::Ffi::Bind()                                                              \
-      .Arg<ffi::Buffer<DT>>()                                                   \
-      .Arg<ffi::Buffer<ffi::S32>>()                                             \
-      .Arg<ffi::Buffer<DT>>()                                                   \
-      .Arg<ffi::Buffer<ffi::S32>>()                                             \
+  ffi::Ffi::Bind() FD_LISTS_ARGS(DT)                                            \
       .Arg<ffi::Buffer<DT>>()                                                   \
       .Arg<ffi::Buffer<DT>>()                                                   \
       .Arg<ffi::Buffer<DT>>()                                                   \
