@@ -412,8 +412,10 @@ def _attribute_table(proj: Projected, opacities, rgb):
   """The compositing's per-Gaussian attributes [N + 1, NUM_ATTRS]: mean2d, conic,
   opacity (0 where culled), rgb, depth; row N is an empty slot (opacity 0, contributes
   nothing)."""
-  # The barrier materialises the columns first: fused into the concatenation, XLA:CPU
-  # recomputed the projection per column (42 ms of a 576x320 forward, against ~4).
+  # The barrier asks for the columns before the concatenation (XLA:CPU had fused the SH
+  # evaluation and the projection into it: 42 ms of a 576x320 forward). Measured after:
+  # the compiled HLO keeps no barrier and the fusion still took 27 ms; what removed the
+  # cost is the native SH kernel, whose output cannot fuse. Unverified whether it helps.
   columns = jax.lax.optimization_barrier((
       proj.mean2d, proj.conic, jnp.where(proj.visible, opacities, 0.0)[:, None], rgb,
       proj.depth[:, None]))
