@@ -5,6 +5,11 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
 EXTRAS_STAMP := $(VENV)/.installed-extras
 WORKDIR ?= runs/demo
+# The suite runs in TEST_WORKERS pytest-xdist processes (whole files per worker, so module
+# fixtures run once); TEST_WORKERS=0 runs it in this process. --durations keeps the cost
+# of the slowest tests in sight.
+TEST_WORKERS ?= 2
+PYTEST_ARGS = -q --durations=20 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 
 .PHONY: setup setup-extras test test-fast test-floor demo bench clean
 
@@ -13,11 +18,11 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --upgrade pip
 
 # Then the native CPU kernels (fd_jax/splatting/native.py), compiled once here rather than
-# at the first render; without a C++ compiler the XLA paths run instead (a warning).
+# at the first render. Without a C++ compiler the XLA paths run instead (a note); with one,
+# a failed build stops here (a broken kernel build must not pass unnoticed).
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -e '.[test]'
-	$(BIN)/python -c 'from fd_jax.splatting import native; raise SystemExit(native.main())' \
-	  || echo "native CPU kernels not built: the XLA paths will run"
+	$(BIN)/python -c 'from fd_jax.splatting import native; raise SystemExit(native.main())'
 	touch $@
 
 setup: $(STAMP)
@@ -33,12 +38,14 @@ $(EXTRAS_STAMP): pyproject.toml $(STAMP)
 setup-extras: $(EXTRAS_STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m 'not slow'
+	$(BIN)/python -m pytest $(PYTEST_ARGS) -m 'not slow'
 
-# The declared dependency floors (.ci/floor.txt) in a venv of their own, fast tests.
+# The declared dependency floors (.ci/floor.txt) in a venv of their own, fast tests, with
+# the rasterizer's XLA paths (the main suite runs the native kernels where they build; the
+# native-vs-XLA tests run both either way).
 FLOOR := .venv-floor
 $(FLOOR)/.installed: .ci/floor.txt
 	$(PYTHON) -m venv $(FLOOR)
@@ -47,7 +54,7 @@ $(FLOOR)/.installed: .ci/floor.txt
 	touch $@
 
 test-floor: $(FLOOR)/.installed
-	$(FLOOR)/bin/python -m pytest -q -m 'not slow'
+	FD_JAX_KERNELS=xla $(FLOOR)/bin/python -m pytest $(PYTEST_ARGS) -m 'not slow'
 
 demo: $(STAMP)
 	$(BIN)/python experiments/complete_scene.py --workdir $(WORKDIR)

@@ -1,7 +1,8 @@
 """Fidelity on real photographs: the completed scene at yaw vs the exact homography warp.
 
 Usage:  python benchmarks/fidelity_bench.py [--photos astronaut,chelsea] [--max-side 0]
-            [--size 1200x680] [--r0] [--set optimise.iters=5 ...]
+            [--size 1200x680] [--r0] [--set optimise.iters=5 ...] [--check]
+            [--results docs/results.md]
 
 For each scikit-image photograph (real photographs that ship with the package): the
 default pipeline at the photo's own resolution (or capped to `--max-side`), 70 degree
@@ -10,13 +11,21 @@ is exact there), OpenCV Telea inpainting. Then the final scene is rendered at ya
 +-10, +-20, +-30 and compared, on the pixels I0 covers (eroded 3 px), with
 `cv2.warpPerspective(I0, K R K^-1)` (bicubic; I0 itself at yaw 0). Prints one row per
 photo: size, wall time, PSNR per angle.
+
+`--check` exits 1 when a photo misses the targets (>= ROTATED_DB rotated, >= INPUT_DB at
+yaw 0), naming it: `tests/fidelity_test.py` asserts them on one photograph, and CI runs
+this on the other four when its time allows (.ci/run). `--results FILE` writes the table,
+with the date, commit and command, between the `fidelity_bench` markers of FILE
+(docs/results.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import datetime
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,6 +47,8 @@ from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-impor
 
 PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle")
 ANGLES = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+ROTATED_DB, INPUT_DB = 33.0, 38.0  # the targets (issue #13): rotated views, yaw 0
+BEGIN, END = "<!-- fidelity_bench:begin -->", "<!-- fidelity_bench:end -->"
 
 
 def photo(name: str) -> np.ndarray:
@@ -73,6 +84,35 @@ def fidelity(scene, view, config) -> list[float]:
   return out
 
 
+def misses(psnrs, name) -> list[str]:
+  """The angles of `psnrs` (one per ANGLES) below their target, as readable lines."""
+  out = []
+  for angle, p in zip(ANGLES, psnrs):
+    need = INPUT_DB if angle == 0 else ROTATED_DB
+    if not p >= need:
+      out.append(f"{name} at yaw {angle:+.0f}: {p:.2f} dB < {need} dB")
+  return out
+
+
+def write_results(path: str, lines: list[str]) -> None:
+  """Replaces the block between BEGIN and END of `path` with `lines` and a provenance
+  line (date, commit, command)."""
+  text = open(path, encoding="utf-8").read()
+  if BEGIN not in text or END not in text:
+    raise SystemExit(f"error: {path} has no {BEGIN} ... {END} block to write the table into")
+  commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip() or "unknown"
+  command = "python benchmarks/fidelity_bench.py " + " ".join(sys.argv[1:])
+  stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+  block = "\n".join([BEGIN, f"Measured {stamp} at commit {commit} with `{command}`.", "",
+                     *lines, END])
+  head, rest = text.split(BEGIN, 1)
+  tmp = path + ".tmp"
+  with open(tmp, "w", encoding="utf-8") as f:
+    f.write(head + block + rest.split(END, 1)[1])
+  os.replace(tmp, path)
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--photos", default=",".join(PHOTOS))
@@ -87,14 +127,24 @@ def main():
                       help="write the turntable video too (the default config's outputs)")
   parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                       help="config overrides, e.g. optimise.iters=5")
+  parser.add_argument("--check", action="store_true",
+                      help=f"exit 1 when a photo is below {ROTATED_DB} dB rotated or "
+                           f"{INPUT_DB} dB at yaw 0")
+  parser.add_argument("--results", default="", metavar="FILE",
+                      help="write the table into FILE's fidelity_bench block "
+                           "(docs/results.md)")
   args = parser.parse_args()
+  if args.results and not os.path.isfile(args.results):
+    parser.error(f"--results {args.results}: no such file")
   allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
   names = [p.strip() for p in args.photos.split(",") if p.strip()]
   unknown = sorted(set(names) - set(PHOTOS))
   if unknown:
     parser.error(f"unknown photos {unknown}; choose from {', '.join(PHOTOS)}")
-  print("| photo | size | time s | " + " | ".join(f"{a:+.0f}" for a in ANGLES) + " |")
-  print("| --- | --- | ---: | " + " | ".join("---:" for _ in ANGLES) + " |")
+  table = ["| photo | size | time s | " + " | ".join(f"{a:+.0f}" for a in ANGLES) + " |",
+           "| --- | --- | ---: | " + " | ".join("---:" for _ in ANGLES) + " |"]
+  print("\n".join(table))
+  failed = []
   with tempfile.TemporaryDirectory() as tmp:
     for name in names:
       image = photo(name)
@@ -124,12 +174,19 @@ def main():
       seconds = time.perf_counter() - t
       row = fidelity(scene, view, c)
       h, w = view.image.shape[:2]
-      print(f"| {name} | {w}x{h} | {seconds:.0f} | " + " | ".join(f"{p:.2f}" for p in row)
-            + " |", flush=True)
+      table.append(f"| {name} | {w}x{h} | {seconds:.0f} | " + " | ".join(f"{p:.2f}" for p in row)
+                   + " |")
+      print(table[-1], flush=True)
+      failed += misses(row, name)
       if not args.r0:
         print("  stages (s): " + ", ".join(f"{k} {v:.1f}"
                                          for k, v in done.metrics["timing_s"].items()),
               file=sys.stderr, flush=True)
+  if args.results:
+    write_results(args.results, table)
+  if args.check and failed:
+    print("fidelity below target: " + "; ".join(failed), file=sys.stderr)
+    raise SystemExit(1)
 
 
 if __name__ == "__main__":

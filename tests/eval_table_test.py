@@ -113,3 +113,18 @@ def test_scenes_json_names_the_scenes_no_method_has_yet(tmp_path):
   with pytest.raises(UserError, match="method a has no record for scene\\(s\\) 4"):
     eval_table.assemble(w, ["a", "b"], ANGLES)
   assert eval_table.assemble(w, ["a", "b"], ANGLES, allow_partial=True)["a"]["-10"]["n"] == 3
+
+
+def test_fid_and_kid_need_two_scenes(tmp_path):
+  w = str(tmp_path)
+  rng = np.random.default_rng(1)
+  for m in ("_gt", "a"):
+    feats = rng.normal(size=(len(ANGLES), 8))
+    if m == "_gt":
+      io_lib.save_npz(evaluation.feature_path(w, "inception_fid", "_gt", "1"), features=feats,
+                      angles=np.asarray(ANGLES))
+    else:
+      _write(w, "a", "1", 20.0, feats=feats)
+  cell = eval_table.assemble(w, ["a"], ANGLES)["a"]["+20"]
+  assert cell["n"] == 1 and cell["psnr"] == pytest.approx(21.0)
+  assert cell["fid"] is None and cell["kid"] is None  # one scene: no distribution

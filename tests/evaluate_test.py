@@ -1,5 +1,6 @@
 """experiments/evaluate.py and merge_results.py end to end: outputs, shards, bad data."""
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -9,7 +10,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import strict_json
+from configs import eval_replica20
+from fd_jax import cli
 from fd_jax.data import replica
+from fd_jax.errors import UserError
+from fd_jax.evaluation import runner as evaluation
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EVALUATE = os.path.join(ROOT, "experiments", "evaluate.py")
@@ -31,20 +37,44 @@ def data(tmp_path_factory):
   return root
 
 
-@pytest.mark.slow
-def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
-  w = tmp_path / "eval"
-  proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}", "--config.data.scenes=7",
-              "--config.methods=flashdreamer,flash3d_only",
+def _has_inception_fid() -> bool:
+  from fd_jax.evaluation import features  # pylint: disable=g-import-not-at-top
+  if importlib.util.find_spec("torch") is None:
+    return False
+  try:
+    features.fid_weights_path()
+    return True
+  except UserError:
+    return False
+
+
+@pytest.fixture(scope="module")
+def smoke_evaluation(data, tmp_path_factory):
+  """One evaluation of the full pipeline and R0 on scenes 7 and 8 (every test reading an
+  evaluation's outputs shares it)."""
+  w = tmp_path_factory.mktemp("smoke_eval") / "eval"
+  proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}",
+              "--config.data.scenes=7,8", "--config.methods=flashdreamer,flash3d_only",
               "--config.pipeline.schedule.angles=(20,-10)", *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
+  return w
+
+
+@pytest.mark.slow
+def test_full_pipeline_method_writes_results_records_and_table(smoke_evaluation):
+  w = smoke_evaluation
   for m in ("flashdreamer", "flash3d_only"):
     for a in ("-10", "+20"):
-      assert Image.open(w / "results" / m / a / "7.png").size == (120, 68)
+      for s in ("7", "8"):
+        assert Image.open(w / "results" / m / a / f"{s}.png").size == (120, 68)
   assert (w / "runs" / "flashdreamer" / "7" / "scene.ply").is_file()
   table = json.loads((w / "table.json").read_text())
   cell = table["flashdreamer"]["+20"]
-  assert cell["n"] == 1 and cell["fid"] is None  # FID needs 2 scenes or more
+  assert cell["n"] == 2
+  if _has_inception_fid():  # metrics.fid_extractor=auto: FID where its weights are
+    assert np.isfinite(cell["fid"]) and cell["fid"] >= 0
+  else:
+    assert cell["fid"] is None and cell["kid"] is None
   assert cell["clip"] is None  # no CLIP model configured
   # The full pipeline fills what R0 leaves black: better in the hole.
   assert cell["psnr_hole"] > table["flash3d_only"]["+20"]["psnr_hole"] + 3
@@ -53,6 +83,14 @@ def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
   md = (w / "table.md").read_text()
   assert "| flashdreamer |" in md and "n/a" in md
   assert (w / "plot.png").is_file()
+
+
+@pytest.mark.slow
+def test_smoke_evaluation_writes_strict_json(smoke_evaluation):
+  docs = strict_json.all_json(str(smoke_evaluation))
+  assert "table.json" in docs and "records/flashdreamer/7.json" in docs
+  assert "runs/flashdreamer/8/metrics.json" in docs
+  assert all(abs(x) < 1e300 for d in docs.values() for x in strict_json.numbers(d))
 
 
 @pytest.mark.slow
@@ -93,13 +131,7 @@ def _copy_layout(src, dst):
   return dst
 
 
-@pytest.mark.parametrize("damage,message", [
-    ("missing_gt", "missing file {root}/gt/20/8_6.jpg (scene 8)"),
-    ("size", "{root}/gt/-10/9_3.jpg is 50x30 but"),
-    ("empty", "empty or not in the Replica-20 layout"),
-    ("no_root", "is not a folder"),
-])
-def test_bad_data_is_one_line_and_writes_nothing(data, tmp_path, damage, message):
+def _damaged(data, tmp_path, damage):
   root = tmp_path / "data"
   if damage == "empty":
     (root / "input").mkdir(parents=True)
@@ -109,24 +141,56 @@ def test_bad_data_is_one_line_and_writes_nothing(data, tmp_path, damage, message
       os.remove(root / "gt" / "20" / "8_6.jpg")
     else:
       Image.fromarray(np.zeros((30, 50, 3), np.uint8)).save(root / "gt" / "-10" / "9_3.jpg")
+  return root
+
+
+def _evaluate_in_process(workdir, overrides):
+  """What experiments/evaluate.py does (`cli.check_workdir`, then `runner.run`)."""
+  config = eval_replica20.get_config("smoke")
+  config.update_from_flattened_dict(overrides)
+  with pytest.raises(UserError) as info:
+    cli.check_workdir(str(workdir))
+    evaluation.run(config, str(workdir))
+  return " ".join(str(info.value).split())  # what cli.fail prints after "error: "
+
+
+_FAST = {"pipeline.input.width": 64, "pipeline.input.height": 36, "eval.angles": (-10.0, 20.0),
+         "metrics.fid_extractor": "auto"}
+
+
+@pytest.mark.parametrize("damage,message", [
+    ("missing_gt", "missing file {root}/gt/20/8_6.jpg (scene 8)"),
+    ("size", "{root}/gt/-10/9_3.jpg is 50x30 but"),
+    ("empty", "{root} has no input/{{scene}}_4.jpg images: it is empty or not in the "
+              "Replica-20 layout"),
+    ("no_root", "data.root '{root}' is not a folder"),
+])
+def test_bad_data_is_a_user_error_and_writes_nothing(data, tmp_path, damage, message):
+  root = _damaged(data, tmp_path, damage)
+  w = tmp_path / "eval"
+  got = _evaluate_in_process(w, {**_FAST, "data.root": str(root)})
+  assert message.format(root=root) in got
+  assert not w.exists()
+
+
+def test_bad_data_through_the_program_is_one_line_exit_2(data, tmp_path):
+  root = _damaged(data, tmp_path, "missing_gt")
   w = tmp_path / "eval"
   proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={root}", *FAST)
   assert proc.returncode == 2
   lines = proc.stderr.strip().splitlines()
   assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
-  assert message.format(root=root) in lines[0]
+  assert f"missing file {root}/gt/20/8_6.jpg (scene 8)" in lines[0]
   assert not w.exists()
 
 
-def test_bad_config_values_are_one_line_errors(data, tmp_path):
-  for args, message in [
-      (["--config.eval.angles=(15,)"], "subset of the ground-truth angles"),
-      (["--config.eval.shard_index=3", "--config.eval.num_shards=2"], "shard_index=3"),
-      (["--config.methods=flashdreamer,nerf"], "unknown method 'nerf'"),
-      (["--config.metrics.fid_extractor=vgg"], "unknown metrics.fid_extractor"),
-  ]:
-    proc = _run(EVALUATE, f"--workdir={tmp_path / 'w'}", f"--config.data.root={data}", *args)
-    assert proc.returncode == 2, (args, proc.stderr[-2000:])
-    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
-    assert message in proc.stderr, proc.stderr
-    assert not (tmp_path / "w").exists()
+@pytest.mark.parametrize("overrides,message", [
+    ({"eval.angles": (15.0,)}, "subset of the ground-truth angles"),
+    ({"eval.shard_index": 3, "eval.num_shards": 2}, "shard_index=3"),
+    ({"methods": "flashdreamer,nerf"}, "unknown method 'nerf'"),
+    ({"metrics.fid_extractor": "vgg"}, "unknown metrics.fid_extractor 'vgg'"),
+])
+def test_bad_config_values_are_user_errors(data, tmp_path, overrides, message):
+  w = tmp_path / "w"
+  assert message in _evaluate_in_process(w, {"data.root": str(data), **overrides})
+  assert not w.exists()

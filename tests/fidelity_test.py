@@ -5,8 +5,10 @@ of view) and no depth (a pure-rotation schedule places I0 on a plane, which is e
 there: a rotation about the camera centre is the homography K R K^-1 whatever the
 depth), the completed scene rendered at yaw +-10, +-20, +-30 must match
 `cv2.warpPerspective(I0, K R K^-1)` (bicubic) on the pixels I0 covers, eroded 3 px, to
->= 33 dB PSNR, and I0 itself at yaw 0 to >= 38 dB. The table of measured values is in
-docs/results.md (`python benchmarks/fidelity_bench.py`).
+>= 33 dB PSNR, and I0 itself at yaw 0 to >= 38 dB. The suite runs the whole pipeline on
+one photograph at its native size (chelsea, the smallest); the other four are
+`python benchmarks/fidelity_bench.py --check`, which CI runs when its time allows and
+which writes the table of docs/results.md (`--results docs/results.md`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from fd_jax.completion import pipeline, stages  # pylint: disable=wrong-import-p
 from fd_jax.completion import schedule  # pylint: disable=wrong-import-position
 from fd_jax.data import inputs, io  # pylint: disable=wrong-import-position
 
-ROTATED_DB, INPUT_DB = 33.0, 38.0
+PIPELINE_PHOTO = "chelsea"  # 451x300: the cheapest full run; the rest are the benchmark's
 
 
 def _config(tmp_path, name):
@@ -41,9 +43,15 @@ def _config(tmp_path, name):
 
 
 def _check(psnrs, name):
-  for angle, p in zip(fidelity_bench.ANGLES, psnrs):
-    need = INPUT_DB if angle == 0 else ROTATED_DB
-    assert p >= need, f"{name} at yaw {angle:+.0f}: {p:.2f} dB < {need} dB ({psnrs})"
+  assert len(psnrs) == len(fidelity_bench.ANGLES)
+  assert not fidelity_bench.misses(psnrs, name), psnrs
+
+
+def test_misses_names_each_angle_below_its_target():
+  row = [33.5, 33.0, 32.99, 37.9, 40.0, 33.1, float("nan")]
+  assert fidelity_bench.misses(row, "x") == [
+      "x at yaw -10: 32.99 dB < 33.0 dB", "x at yaw +0: 37.90 dB < 38.0 dB",
+      "x at yaw +30: nan dB < 33.0 dB"]
 
 
 def test_the_input_scene_alone_is_exact_where_the_input_saw(tmp_path):
@@ -59,9 +67,9 @@ def test_the_input_scene_alone_is_exact_where_the_input_saw(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", fidelity_bench.PHOTOS)
-def test_completed_photographs_match_the_exact_warp(tmp_path, name):
+def test_a_completed_photograph_matches_the_exact_warp(tmp_path):
   """The default pipeline (six poses, Telea, merge optimisation) at the native size."""
+  name = PIPELINE_PHOTO
   c, shape = _config(tmp_path, name)
   done = pipeline.complete(c, str(tmp_path / "run"))
   assert done.view.image.shape[:2] == shape

@@ -87,15 +87,15 @@ def test_native_float64_matches_xla_to_rounding(monkeypatch):
       np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11)
 
 
-@pytest.mark.parametrize("capacity", [
-    dict(tile_capacity=512, max_intersections=65536),  # everything fits
-    dict(tile_capacity=8, max_intersections=65536),  # tiles overflow
-    dict(tile_capacity=512, max_intersections=2000),  # the intersection list overflows
-    dict(tile_capacity=64, max_intersections=8192, max_visible=700),  # a window's subset
-    dict(tile_capacity=16, max_intersections=3000, max_visible=500),  # all three
+@pytest.mark.parametrize("capacity,overflows", [
+    (dict(tile_capacity=512, max_intersections=65536), False),  # everything fits
+    (dict(tile_capacity=8, max_intersections=65536), True),  # tiles overflow
+    (dict(tile_capacity=512, max_intersections=2000), True),  # the intersection list does
+    (dict(tile_capacity=64, max_intersections=8192, max_visible=700), True),  # a window's subset
+    (dict(tile_capacity=16, max_intersections=3000, max_visible=500), True),  # all three
 ])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_native_binning_is_bit_identical(monkeypatch, capacity, dtype):
+def test_native_binning_is_bit_identical(monkeypatch, capacity, overflows, dtype):
   width, height, tile = 61, 43, 4
   with jax.enable_x64(dtype == np.float64):
     s = random_scene(4, 1500, width, height)
@@ -108,7 +108,9 @@ def test_native_binning_is_bit_identical(monkeypatch, capacity, dtype):
         capacity.get("max_visible")))(proj)
     want = _with(monkeypatch, "xla", binned)
     got = _with(monkeypatch, "native", binned)
-  assert int(want[2]) > 0 or capacity["tile_capacity"] == 512
+  assert (int(want[2]) > 0) == overflows, int(want[2])  # each case overflows as built
+  if capacity["max_intersections"] == 2000:  # the list's own overflow, not the tiles'
+    assert int(want[3]) > capacity["max_intersections"] and int(want[4]) <= 512
   for name, a, b in zip(("gauss_idx", "loads", "overflow", "total", "max_load"), got, want):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
 

@@ -3,6 +3,7 @@
 import dataclasses
 import itertools
 import types
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -20,9 +21,6 @@ BACKGROUND = (0.1, 0.2, 0.3)
 # Distinct learning rates per leaf (quats frozen), so a mix-up between leaves shows.
 LRS = (("means", 1e-3), ("quats", 0.0), ("log_scales", 1e-2), ("opacity_logits", 2e-2),
        ("sh", 5e-2))
-
-pytestmark = pytest.mark.filterwarnings("ignore:Some donated buffers were not usable")
-
 
 def _copy(tree):
   """A fresh copy: the step donates its scene and optimiser state."""
@@ -209,6 +207,24 @@ def test_step_does_not_retrace(problem, full_step, trace_count):
   assert trace_count[0] == traced
   if hasattr(step, "_cache_size"):
     assert step._cache_size() == 1  # pylint: disable=protected-access
+
+
+def test_the_step_donates_every_scene_and_optimiser_state_buffer(problem, full_step):
+  """The jitted step reuses its input buffers (donate_argnums=(0, 1)): no buffer is
+  refused ("Some donated buffers were not usable"), and every donated input is consumed."""
+  optimiser, step = full_step
+  scene = _copy(problem.scene)
+  opt_state = optimiser.init(optimise.trainable(scene))
+  frames = _frames(problem, problem.targets, [0, 1, 2], [1.0, 1.0, 1.0])
+  with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    out = step(scene, opt_state, frames, jax.random.key(0))
+    jax.block_until_ready(out)
+  assert not [w for w in caught if "donated" in str(w.message)], [str(w.message) for w in caught]
+  donated = jax.tree_util.tree_leaves((scene, opt_state))
+  assert donated and all(leaf.is_deleted() for leaf in donated)
+  kept = [leaf for leaf in jax.tree_util.tree_leaves(frames) if isinstance(leaf, jax.Array)]
+  assert kept and not any(leaf.is_deleted() for leaf in kept)  # frames are not donated
 
 
 def test_zero_weight_frames_do_not_influence_the_full_step(problem, full_step):

@@ -47,8 +47,8 @@ import numpy as np
 
 from fd_jax.errors import UserError
 
-__all__ = ["backend", "available", "build", "bin_gaussians", "forward", "backward",
-           "sh_to_color", "NativeBuildError"]
+__all__ = ["backend", "available", "describe", "summary", "build", "bin_gaussians", "forward",
+           "backward", "sh_to_color", "NativeBuildError"]
 
 SOURCE = pathlib.Path(__file__).with_name("native_kernels.cc")
 _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-Wno-psabi")
@@ -78,6 +78,17 @@ def _compiler() -> str | None:
   return None
 
 
+@functools.lru_cache(maxsize=None)
+def _compiler_version(cxx: str) -> str:
+  """The first line of `cxx --version` (part of the cache key, and what `describe` names)."""
+  try:
+    lines = subprocess.run([cxx, "--version"], capture_output=True, text=True,
+                           timeout=60).stdout.splitlines()
+  except (OSError, subprocess.SubprocessError) as e:
+    raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
+  return lines[0].strip() if lines else ""
+
+
 def _cpu_signature() -> str:
   """What -march=native depends on: the CPU's model and flags."""
   try:
@@ -103,11 +114,7 @@ def build(verbose: bool = False) -> pathlib.Path:
   if cxx is None:
     raise NativeBuildError("no C++ compiler found (set CXX or install g++)")
   include = jax.ffi.include_dir()
-  try:
-    version = subprocess.run([cxx, "--version"], capture_output=True, text=True,
-                             timeout=60).stdout.splitlines()[:1]
-  except (OSError, subprocess.SubprocessError) as e:
-    raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
+  version = [_compiler_version(cxx)]
   headers = sorted(pathlib.Path(include, "xla", "ffi", "api").glob("*.h"))
   key = hashlib.sha256("\n".join([
       SOURCE.read_text(), " ".join(_FLAGS), cxx, *version, jax.__version__,
@@ -177,15 +184,45 @@ def backend() -> str:
   return "native" if available() else "xla"
 
 
-@functools.lru_cache(maxsize=1)
 def available() -> bool:
   """Whether the native kernels build and load here (warns once when they do not)."""
+  return _unavailable_reason() is None
+
+
+@functools.lru_cache(maxsize=1)
+def _unavailable_reason() -> str | None:
   try:
     _load()
-    return True
+    return None
   except NativeBuildError as e:
     _log.warning("fd_jax: native CPU kernels unavailable (%s); using the XLA paths", e)
-    return False
+    return str(e)
+
+
+def describe() -> dict:
+  """Which path a render traced now takes, for logs, metrics and benchmark headers:
+  {"path": "native", "compiler": first line of `$CXX --version`, "threads": N} or
+  {"path": "xla", "reason": why (FD_JAX_KERNELS=xla, JAX not on the CPU, or the build
+  error)}. Raises UserError as `backend()` does for a bad FD_JAX_KERNELS."""
+  path = backend()
+  if path == "native":
+    return {"path": "native", "compiler": _compiler_version(_compiler()), "threads": _threads()}
+  if os.environ.get("FD_JAX_KERNELS", "auto").strip().lower() == "xla":
+    reason = "FD_JAX_KERNELS=xla"
+  elif jax.default_backend() != "cpu":
+    reason = f"JAX runs on {jax.default_backend()} (the native kernels are CPU-only)"
+  else:
+    reason = _unavailable_reason()
+  return {"path": "xla", "reason": reason}
+
+
+def summary(info: dict | None = None) -> str:
+  """One line for `describe()`'s dict: 'native CPU kernels (g++ ..., 2 threads)' or
+  'XLA paths (reason)'."""
+  info = describe() if info is None else info
+  if info["path"] == "native":
+    return f"native CPU kernels ({info['compiler']}, {info['threads']} threads)"
+  return f"XLA paths ({info['reason']})"
 
 
 def _threads() -> int:
@@ -273,8 +310,14 @@ sh_to_color.defvjp(_sh_fwd, _sh_bwd)
 
 
 def main() -> int:
-  """Builds the kernels ahead of time and prints the library's path; returns 1 (with
-  the reason on stderr) when they cannot be built. `make setup` runs it."""
+  """Builds the kernels ahead of time and prints the library's path (`make setup` runs
+  it). Returns 1, with the reason on stderr, when a C++ compiler is there but the build
+  fails (a broken build must not pass unnoticed); 0 with a note when there is no
+  compiler (the XLA paths run)."""
+  if _compiler() is None:
+    print("fd_jax: no C++ compiler found (set CXX or install g++): the rasterizer will run "
+          "its XLA paths", file=sys.stderr)
+    return 0
   try:
     print(build(verbose=True))
   except NativeBuildError as e:
