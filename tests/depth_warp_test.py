@@ -163,3 +163,27 @@ def test_bad_inputs():
   with pytest.raises(ValueError, match="rel_tol"):
     depth_warp.warp_depth_2d(_texture(), np.ones((H, W), np.float32), _cam(), _cam(),
                              rel_tol=-1.0)
+
+
+def test_fill_hole_depth_gives_a_disocclusion_the_depth_behind_it():
+  _, img, depth, dst = _occluder_scene()
+  out = _warp(img, depth, _cam(), dst)
+  filled = depth_warp.fill_hole_depth(out.depth, out.hole)
+  np.testing.assert_array_equal(filled[~out.hole], out.depth[~out.hole])
+  v, u = np.mgrid[0:H, 0:W]
+  # The disoccluded wall (right of the card's new place) and the unframed strip: the wall.
+  np.testing.assert_allclose(filled[out.hole], 4.0, rtol=1e-5)
+  assert out.hole[(v >= 12) & (v < 20) & (u < W - 3)].sum() == 24
+
+
+def test_fill_hole_depth_takes_the_farthest_neighbour_in_four_directions():
+  d = np.array([[1.0, 0.0, 3.0],
+                [0.0, 0.0, 0.0],
+                [2.0, 0.0, np.nan]], np.float32)
+  filled = depth_warp.fill_hole_depth(d, np.zeros_like(d, bool))
+  # (0,1): left 1, right 3 -> 3. (1,0): up 1, down 2 -> 2. (1,1): nothing in its row or
+  # column -> 0. (1,2): up 3. (2,1): left 2. (2,2): up 3, left 2 -> 3.
+  np.testing.assert_array_equal(filled, [[1, 3, 3], [2, 0, 3], [2, 2, 3]])
+  hole = np.zeros((3, 3), bool)
+  hole[0, 0] = True  # a hole over a valid depth is filled too
+  assert depth_warp.fill_hole_depth(d, hole)[0, 0] == 3.0

@@ -29,6 +29,12 @@ Why a 2x2 tent and not a nearest-pixel splat:
     touches (pixel centres up to 0.5 px outside its silhouette).
 `hole` is the set of target pixels that nothing landed on (no contribution at all); the
 image and depth are 0 there. The hole is what the inpainter fills.
+
+A 2D method has no depth where it inpainted, yet that is where its views' consistency is in
+question. `fill_hole_depth` gives the hole a depth, biased to the background: each hole
+pixel takes the farthest of the nearest valid depths to its left, right, top and bottom
+(a disocclusion shows what lies behind the occluder; content I0 never framed continues
+its neighbours).
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import numpy as np
 
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["DepthWarp", "warp_depth_2d"]
+__all__ = ["DepthWarp", "warp_depth_2d", "fill_hole_depth"]
 
 
 class DepthWarp(NamedTuple):
@@ -122,3 +128,26 @@ def warp_depth_2d(image, depth, src_cam: camera_lib.Camera, dst_cam: camera_lib.
   acc[1:] /= np.where(covered, acc[0], 1.0)
   return DepthWarp(np.moveaxis(acc[1:4], 0, -1).reshape(ht, wt, 3).astype(np.float32),
                    acc[4].reshape(ht, wt).astype(np.float32), ~covered.reshape(ht, wt))
+
+
+def _nearest_valid(depth: np.ndarray, valid: np.ndarray, reverse: bool) -> np.ndarray:
+  """Per pixel, the depth of the nearest valid pixel before it along axis 1 (after it with
+  `reverse`), 0 where there is none."""
+  if reverse:
+    return _nearest_valid(depth[:, ::-1], valid[:, ::-1], False)[:, ::-1]
+  h, w = depth.shape
+  last = np.maximum.accumulate(np.where(valid, np.arange(w), -1), axis=1)
+  found = last >= 0
+  return np.where(found, depth[np.arange(h)[:, None], np.maximum(last, 0)], 0.0)
+
+
+def fill_hole_depth(depth, hole) -> np.ndarray:
+  """`depth [H, W]` with each `hole` pixel (and each pixel without a positive finite depth)
+  set to the farthest of the nearest valid depths along its row and column (both ways);
+  0 where its row and column hold no valid pixel. float32."""
+  depth = np.asarray(depth, np.float32)
+  valid = ~np.asarray(hole, bool) & np.isfinite(depth) & (depth > 0)
+  d = np.where(valid, depth, np.float32(0.0))
+  candidates = [_nearest_valid(d, valid, False), _nearest_valid(d, valid, True),
+                _nearest_valid(d.T, valid.T, False).T, _nearest_valid(d.T, valid.T, True).T]
+  return np.where(valid, d, np.max(candidates, axis=0)).astype(np.float32)
