@@ -109,11 +109,18 @@ def test_the_homography_agrees_with_the_depth_path_on_a_pure_rotation(room_views
   assert not by_rotation.mask[:, -10:].any() and by_rotation.mask[:, :W // 2].mean() > 0.9
 
 
-def test_rotation_consistency_needs_one_centre(room_views):
-  ia, _, ca = room_views["a"]
-  ib, _, cb = room_views["b"]
+def test_bad_pairs(room_views):
+  ia, da, ca = room_views["a"]
+  ib, db, cb = room_views["b"]
   with pytest.raises(ValueError, match="one centre"):
     consistency.rotation_consistency(ia, ca, ib, cb, _all(), erode_px=ERODE)
+  with pytest.raises(ValueError, match=r"view B: image \(90, 159, 3\), depth \(90, 160\) do "
+                     "not match its 160x90 camera"):
+    consistency.reprojection_consistency(ia, da, ca, ib[:, 1:], db, cb, _all(), rel_tol=TOL,
+                                         erode_px=ERODE)
+  with pytest.raises(ValueError, match="unseen_b has shape"):
+    consistency.reprojection_consistency(ia, da, ca, ib, db, cb, _all()[1:], rel_tol=TOL,
+                                         erode_px=ERODE)
 
 
 # -- forward-backward flow ---------------------------------------------------------------------

@@ -85,6 +85,13 @@ def _erode(mask: np.ndarray, pixels: int) -> np.ndarray:
   return cv2.erode(mask.astype(np.uint8), kernel) > 0
 
 
+def _check_view(name: str, image, cam: camera_lib.Camera, depth=None) -> None:
+  size = (int(cam.height), int(cam.width))
+  if np.shape(image) != size + (3,) or (depth is not None and np.shape(depth) != size):
+    shapes = f"image {np.shape(image)}" + ("" if depth is None else f", depth {np.shape(depth)}")
+    raise ValueError(f"view {name}: {shapes} do not match its {size[1]}x{size[0]} camera")
+
+
 def _score(image_b, warped, valid, unseen_b, erode_px: int) -> PairConsistency:
   image_b = np.asarray(image_b, np.float32)
   unseen_b = np.asarray(unseen_b, bool)
@@ -108,6 +115,8 @@ def reprojection_consistency(image_a, depth_a, cam_a: camera_lib.Camera, image_b
     rel_tol: relative depth agreement at A's four bilinear samples (occlusion test).
     erode_px: erosion of the counted mask, pixels.
   """
+  _check_view("A", image_a, cam_a, depth_a)
+  _check_view("B", image_b, cam_b, depth_b)
   warped, valid = reproject.backward_warp(np.asarray(image_a, np.float32),
                                           _surface_depth(depth_a), cam_a,
                                           _surface_depth(depth_b), cam_b, rel_tol=rel_tol,
@@ -121,6 +130,8 @@ def rotation_consistency(image_a, cam_a: camera_lib.Camera, image_b, cam_b: came
 
   Raises ValueError when the camera centres differ.
   """
+  _check_view("A", image_a, cam_a)
+  _check_view("B", image_b, cam_b)
   # B pixel (OpenCV convention, centre at integers) -> A pixel.
   hom = reproject.rotation_homography(cam_b, cam_a)
   hb, wb = cam_b.height, cam_b.width
