@@ -28,6 +28,12 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.input.cx = -1.0  # -1 = image centre.
   c.input.cy = -1.0
   c.input.hfov_deg = 0.0  # Alternative to fx/fy: horizontal field of view; 0 = unset.
+  # Without fx/fy/hfov_deg, the focal length comes from the image's EXIF tags
+  # (fd_jax.data.exif: FocalLength with `sensor_width_mm`, FocalLengthIn35mmFilm, or
+  # FocalLength with FocalPlaneXResolution), else `default_hfov_deg`.
+  c.input.exif = True  # False: skip EXIF, use `default_hfov_deg`.
+  c.input.sensor_width_mm = 0.0  # The camera sensor's longer side (for FocalLength); 0 = unset.
+  c.input.default_hfov_deg = 60.0  # Horizontal FOV when nothing else gives the intrinsics.
   c.input.dataset = ""  # Folder in the Replica-20 layout (see README); needs `scene`.
   c.input.scene = ""  # Scene id within `dataset`, e.g. "3".
   c.input.synthetic_seed = 0  # Room of fd_jax.data.synthetic when `image` and `dataset` are empty.

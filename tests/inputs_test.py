@@ -162,6 +162,7 @@ def test_load_input_image_depth_and_intrinsics(image_files):
                              [60.0, 55.0, (97.3 - 4) / 2, (61.8 - 1) / 2], rtol=1e-6)
   np.testing.assert_array_equal(np.asarray(cam.viewmat), np.eye(4))
   assert view.name == image_path and view.ground_truth == {}
+  assert (view.intrinsics_source, view.intrinsics_detail) == ("config", "input.fx/fy")
 
 
 def test_load_input_hfov_and_default_intrinsics(image_files, capsys):
@@ -173,10 +174,13 @@ def test_load_input_hfov_and_default_intrinsics(image_files, capsys):
   assert float(view.camera.cx) == pytest.approx((100.0 - 4) / 2, rel=1e-6)
   assert float(view.camera.cy) == pytest.approx((65.0 - 1) / 2, rel=1e-6)
   assert view.depth is None
+  assert (view.intrinsics_source, view.intrinsics_detail) == ("config", "input.hfov_deg 90")
   view = inputs.load_input(_image_config(image_path).input, [])
-  assert "60 degree" in capsys.readouterr().out
+  assert "none in the image's EXIF; assuming a 60 degree horizontal FOV" in (
+      capsys.readouterr().out)
   assert float(view.camera.fx) == pytest.approx(0.5 * 100.0 / math.tan(math.radians(30)),
                                                 rel=1e-6)
+  assert view.intrinsics_source == "default"
 
 
 @pytest.mark.parametrize("intrinsics, match", [
@@ -289,6 +293,7 @@ def test_load_replica_scene_scales_the_replica_intrinsics(suite, capsys):
   np.testing.assert_allclose([float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)],
                              want, rtol=1e-6)
   assert (cam.width, cam.height) == (64, 32)
+  assert view.intrinsics_source == "dataset"
 
 
 def test_load_replica_scene_with_given_intrinsics(suite):
@@ -454,7 +459,10 @@ def test_working_size_follows_the_given_side(width, height, crop, expect):
 def test_the_synthetic_room_is_rendered_at_its_own_size():
   c = default.get_config().input
   c.synthetic_width, c.synthetic_height = 96, 54
-  assert inputs.load_input(c, []).image.shape == (54, 96, 3)
+  view = inputs.load_input(c, [])
+  assert view.image.shape == (54, 96, 3)
+  assert (view.intrinsics_source, view.intrinsics_detail) == (
+      "synthetic", "the room's 70 degree camera")
 
 
 def test_check_aspect_change_uses_the_cropped_size():
@@ -496,3 +504,113 @@ def test_load_input_truncated_jpeg_is_refused(tmp_path):
   (tmp_path / "cut.jpg").write_bytes(data[:len(data) * 2 // 3])
   with pytest.raises(UserError, match=r"cut.jpg is truncated or corrupt JPEG data"):
     inputs.load_input(_image_config(str(tmp_path / "cut.jpg")).input, [])
+
+
+# --- intrinsics from EXIF ---------------------------------------------------------------
+
+FOCAL_35MM, FOCAL, FOCAL_PLANE_X_RES, FOCAL_PLANE_UNIT, EXIF_IMAGE_WIDTH = (
+    41989, 37386, 41486, 41488, 40962)
+
+
+def _jpeg(path, width, height, tags=None, *, in_ifd0=False):
+  """A random JPEG with `tags` {EXIF tag: value} in the Exif sub-IFD (or IFD0)."""
+  rgb = np.random.default_rng(6).integers(0, 256, (height, width, 3), np.uint8)
+  exif = Image.Exif()
+  exif[271] = "fd_jax test"  # Make, so that the file always has an EXIF block
+  ifd = exif if in_ifd0 else exif.get_ifd(0x8769)
+  for tag, value in (tags or {}).items():
+    ifd[tag] = value
+  Image.fromarray(rgb).save(path, format="JPEG", exif=exif)
+  return str(path)
+
+
+def _exif_view(path, **fields):
+  c = _image_config(path)  # 64-crop to 192x128 (of 200x130), halved to 96x64
+  for k, v in fields.items():
+    setattr(c.input, k, v)
+  return inputs.load_input(c.input, [])
+
+
+def test_exif_35mm_equivalent_sets_the_focal_length(tmp_path, capsys):
+  path = _jpeg(tmp_path / "photo.jpg", W0, H0, {FOCAL_35MM: 24})
+  view = _exif_view(path)
+  # 36 mm across the 200 px width at 24 mm: hfov 2 atan(18 / 24); fx then halved.
+  want = camera.fx_from_hfov(math.degrees(2 * math.atan(18 / 24)), W0) / 2
+  assert float(view.camera.fx) == pytest.approx(want, rel=1e-6)
+  assert float(view.camera.fy) == pytest.approx(want, rel=1e-6)
+  assert float(view.camera.cx) == pytest.approx((100.0 - 4) / 2, rel=1e-6)
+  assert (view.intrinsics_source, view.intrinsics_detail) == (
+      "exif_35mm", "FocalLengthIn35mmFilm 24 mm")
+  out = capsys.readouterr().out
+  assert f"intrinsics from the EXIF of {path}: FocalLengthIn35mmFilm 24 mm" in out
+  assert "73.7 degree horizontal FOV" in out and "assuming" not in out
+  # Tags that a writer put in IFD0 instead of the Exif sub-IFD are read too.
+  path = _jpeg(tmp_path / "ifd0.jpg", W0, H0, {FOCAL_35MM: 24}, in_ifd0=True)
+  assert float(_exif_view(path).camera.fx) == pytest.approx(want, rel=1e-6)
+
+
+def test_exif_35mm_spans_the_longer_side_of_a_portrait_photo(tmp_path):
+  path = _jpeg(tmp_path / "portrait.jpg", 130, 200, {FOCAL_35MM: 30})
+  view = _exif_view(path, width=0, height=0, crop_multiple=1)
+  assert view.image.shape == (200, 130, 3)
+  assert float(view.camera.fx) == pytest.approx(30 * 200 / 36, rel=1e-6)
+
+
+def test_exif_focal_length_with_the_sensor_size(tmp_path):
+  # 100 px per mm on the sensor (1000 per cm) for a 400 px wide original: 50 px per mm
+  # at the file's 200 px, so 4.25 mm is 212.5 px (halved by the resize).
+  tags = {FOCAL: 4.25, FOCAL_PLANE_X_RES: 1000.0, FOCAL_PLANE_UNIT: 3, EXIF_IMAGE_WIDTH: 400}
+  view = _exif_view(_jpeg(tmp_path / "a.jpg", W0, H0, tags))
+  assert float(view.camera.fx) == pytest.approx(212.5 / 2, rel=1e-6)
+  assert view.intrinsics_source == "exif_focal_sensor"
+  assert view.intrinsics_detail == ("FocalLength 4.25 mm, sensor width 4 mm from "
+                                    "FocalPlaneXResolution")
+  # Inches are the default unit; without ExifImageWidth the file's width is meant.
+  tags = {FOCAL: 5.0, FOCAL_PLANE_X_RES: 2540.0}
+  view = _exif_view(_jpeg(tmp_path / "b.jpg", W0, H0, tags))
+  assert float(view.camera.fx) == pytest.approx(5.0 * 100 / 2, rel=1e-6)
+  # A sensor width from the config wins over the 35 mm equivalent.
+  path = _jpeg(tmp_path / "c.jpg", W0, H0, {FOCAL: 4.0, FOCAL_35MM: 24})
+  view = _exif_view(path, sensor_width_mm=6.4)
+  assert float(view.camera.fx) == pytest.approx(4.0 * 200 / 6.4 / 2, rel=1e-6)
+  assert view.intrinsics_detail == "FocalLength 4 mm, input.sensor_width_mm 6.4"
+  assert _exif_view(path).intrinsics_source == "exif_35mm"
+
+
+@pytest.mark.parametrize("tags", [
+    None,  # no focal tags at all
+    {FOCAL: 4.25},  # a focal length without a sensor size
+    {FOCAL_35MM: 0},  # 0 = unknown
+    {FOCAL: (425, 0), FOCAL_PLANE_X_RES: 1000.0},  # a rational with zero denominator
+])
+def test_exif_without_usable_focal_tags_falls_back_to_the_default(tmp_path, capsys, tags):
+  view = _exif_view(_jpeg(tmp_path / "p.jpg", W0, H0, tags))
+  assert view.intrinsics_source == "default"
+  assert view.intrinsics_detail == "input.default_hfov_deg 60"
+  assert float(view.camera.fx) == pytest.approx(camera.fx_from_hfov(60.0, W0) / 2, rel=1e-6)
+  assert "none in the image's EXIF; assuming a 60 degree" in capsys.readouterr().out
+
+
+def test_exif_is_ignored_when_configured_or_implausible(tmp_path, capsys):
+  path = _jpeg(tmp_path / "p.jpg", W0, H0, {FOCAL_35MM: 24})
+  view = _exif_view(path, fx=120.0)
+  assert (view.intrinsics_source, float(view.camera.fx)) == ("config", 60.0)
+  assert _exif_view(path, hfov_deg=90.0).intrinsics_source == "config"
+  view = _exif_view(path, exif=False, default_hfov_deg=50.0)
+  assert view.intrinsics_source == "default"
+  assert float(view.camera.fx) == pytest.approx(camera.fx_from_hfov(50.0, W0) / 2, rel=1e-6)
+  assert "no intrinsics given; assuming a 50 degree" in capsys.readouterr().out
+  # A 1 mm equivalent would be a 174 degree view: not a pinhole photo, so not believed.
+  view = _exif_view(_jpeg(tmp_path / "q.jpg", W0, H0, {FOCAL_35MM: 1}))
+  assert view.intrinsics_source == "default"
+  assert "ignoring the EXIF of" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("fields, match", [
+    (dict(sensor_width_mm=-1.0), r"input.sensor_width_mm=-1.0 must be 0 \(unset\)"),
+    (dict(default_hfov_deg=0.0), r"input.default_hfov_deg=0 must be in \(0, 170\] degrees"),
+    (dict(default_hfov_deg=175.0), r"input.default_hfov_deg=175"),
+])
+def test_intrinsics_config_errors(tmp_path, fields, match):
+  with pytest.raises(UserError, match=match):
+    _exif_view(_jpeg(tmp_path / "p.jpg", W0, H0), **fields)

@@ -185,6 +185,7 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
   with timed("caption"):
     prompt = hosts.captioner(view.image, image_name=view.name)
   log(f"input {view.name} {view.camera.width}x{view.camera.height}; caption: {prompt!r}")
+  log(f"intrinsics from {view.intrinsics_source}: {view.intrinsics_detail}")
   with timed("predict"):
     scene0, depth0 = initial_scene(config, view, hosts.predict, hosts.depth)
   if view.depth is None and config.depth.input_backend == "auto":

@@ -12,7 +12,13 @@
   checked by `fd_jax.data.io.load_depth` and `validate_depth`.
   Output `InputView`: image float32 [h, w, 3] in [0, 1], depth float32 [h, w] metres
   or None, camera at the world origin (identity viewmat), ground truth
-  {schedule.Pose: image [h, w, 3]} when known (the synthetic room, a dataset), and a name.
+  {schedule.Pose: image [h, w, 3]} when known (the synthetic room, a dataset), a name,
+  and what set the intrinsics (`intrinsics_source`, one of INTRINSICS_SOURCES, with a
+  one-line `intrinsics_detail`).
+  Intrinsics of an image file: `input.fx/fy` or `input.hfov_deg` when given ("config");
+  else, with `input.exif`, the focal length in the file's EXIF tags (`fd_jax.data.exif`:
+  "exif_focal_sensor" or "exif_35mm"); else `input.default_hfov_deg` ("default"). The
+  principal point is `input.cx/cy`, else the image centre.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import os
 import cv2
 import numpy as np
 
+from fd_jax.data import exif as exif_lib
 from fd_jax.data import io as io_lib
 from fd_jax.data import replica, synthetic
 from fd_jax.errors import UserError
@@ -31,10 +38,16 @@ from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["InputView", "load_input", "dataset_camera", "preprocess", "validate_depth",
            "check_image_size", "check_working_size", "check_aspect_change", "working_size",
-           "MIN_SIDE_PX", "MAX_ASPECT_CHANGE"]
+           "MIN_SIDE_PX", "MAX_ASPECT_CHANGE", "INTRINSICS_SOURCES"]
 
 MIN_SIDE_PX = 32  # Smallest image / depth / working side: 4 tiles of 8 px.
 MAX_ASPECT_CHANGE = 1.5  # Largest stretch of the aspect ratio that resizing may apply.
+MAX_HFOV_DEG = 170.0  # Widest horizontal field of view accepted (a pinhole camera).
+# What set the intrinsics of an InputView: the config (fx/fy or hfov_deg), the image's
+# EXIF (35 mm equivalent, or focal length and sensor size), input.default_hfov_deg, a
+# Replica-layout dataset's (scaled) intrinsics, the synthetic room's camera.
+INTRINSICS_SOURCES = ("config", "exif_35mm", "exif_focal_sensor", "default", "dataset",
+                      "synthetic")
 
 
 @dataclasses.dataclass
@@ -44,6 +57,8 @@ class InputView:
   camera: camera_lib.Camera
   name: str
   ground_truth: dict = dataclasses.field(default_factory=dict)
+  intrinsics_source: str = "config"  # One of INTRINSICS_SOURCES.
+  intrinsics_detail: str = ""  # Which values gave them, e.g. "FocalLengthIn35mmFilm 28 mm".
 
 
 def check_image_size(shape, what: str) -> None:
@@ -157,24 +172,57 @@ def preprocess(image, depth, cam: camera_lib.Camera, *, crop_multiple: int, widt
   return np.clip(image, 0.0, 1.0).astype(np.float32), depth, cam
 
 
-def _intrinsics(cfg, width: int, height: int):
-  fx, fy = float(cfg.fx), float(cfg.fy)
+def _hfov_deg(fx: float, width: int) -> float:
+  return math.degrees(2 * math.atan(width / (2 * fx)))
+
+
+def _focal(cfg, width: int, height: int, image_path: str):
+  """(fx, source, detail): from the config, the EXIF of `image_path`, or the default."""
   if cfg.hfov_deg:
-    if fx:
+    if cfg.fx:
       raise UserError("give either input.fx/fy or input.hfov_deg, not both")
-    fx = camera_lib.fx_from_hfov(float(cfg.hfov_deg), width)
-  if not fx:
-    fx = camera_lib.fx_from_hfov(60.0, width)
-    print(f"note: no intrinsics given; assuming a 60 degree horizontal FOV (fx = {fx:.1f})")
-  fy = fy or fx
+    return (camera_lib.fx_from_hfov(float(cfg.hfov_deg), width), "config",
+            f"input.hfov_deg {float(cfg.hfov_deg):g}")
+  if cfg.fx:
+    return float(cfg.fx), "config", "input.fx/fy"
+  sensor = float(cfg.sensor_width_mm)
+  if not (math.isfinite(sensor) and sensor >= 0):
+    raise UserError(f"input.sensor_width_mm={cfg.sensor_width_mm!r} must be 0 (unset) or the "
+                    "sensor's longer side in millimetres")
+  found = (exif_lib.focal_from_exif(image_path, width, height, sensor_width_mm=sensor)
+           if image_path and cfg.exif else None)
+  if found is not None:
+    hfov = _hfov_deg(found.fx, width)
+    if hfov <= MAX_HFOV_DEG:
+      print(f"note: intrinsics from the EXIF of {image_path}: {found.detail} (fx = "
+            f"{found.fx:.1f} px, a {hfov:.1f} degree horizontal FOV)")
+      return found.fx, found.source, found.detail
+    print(f"note: ignoring the EXIF of {image_path}: {found.detail} gives a {hfov:.0f} "
+          f"degree horizontal FOV")
+  default = float(cfg.default_hfov_deg)
+  if not 0.0 < default <= MAX_HFOV_DEG:
+    raise UserError(f"input.default_hfov_deg={default:g} must be in (0, {MAX_HFOV_DEG:g}] "
+                    "degrees")
+  fx = camera_lib.fx_from_hfov(default, width)
+  where = " and none in the image's EXIF" if image_path and cfg.exif else ""
+  print(f"note: no intrinsics given{where}; assuming a {default:g} degree horizontal FOV "
+        f"(fx = {fx:.1f}; set input.fx or input.hfov_deg)")
+  return fx, "default", f"input.default_hfov_deg {default:g}"
+
+
+def _intrinsics(cfg, width: int, height: int, image_path: str = ""):
+  """(fx, fy, cx, cy, source, detail) of a width x height image (see the docstring)."""
+  fx, source, detail = _focal(cfg, width, height, image_path)
+  fy = float(cfg.fy) or fx
   cx = float(cfg.cx) if cfg.cx >= 0 else width / 2.0
   cy = float(cfg.cy) if cfg.cy >= 0 else height / 2.0
   if fx <= 0 or fy <= 0 or not (0 <= cx <= width and 0 <= cy <= height):
     raise UserError(f"intrinsics fx={fx} fy={fy} cx={cx} cy={cy} do not fit the "
                     f"{width}x{height} image (need fx, fy > 0 and the principal point inside)")
-  if math.degrees(2 * math.atan(width / (2 * fx))) > 170:
-    raise UserError(f"fx={fx} gives a field of view over 170 degrees for width {width}")
-  return fx, fy, cx, cy
+  if _hfov_deg(fx, width) > MAX_HFOV_DEG:
+    raise UserError(f"fx={fx} gives a field of view over {MAX_HFOV_DEG:g} degrees for width "
+                    f"{width}")
+  return fx, fy, cx, cy, source, detail
 
 
 def _synthetic_input(cfg, poses):
@@ -187,7 +235,8 @@ def _synthetic_input(cfg, poses):
   # The pipeline works in the input camera's frame: make it the world origin.
   world_cam = camera_lib.make_camera(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                                      width=cam.width, height=cam.height)
-  return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth)
+  return InputView(image, depth, world_cam, f"synthetic_room_{cfg.synthetic_seed}", truth,
+                   "synthetic", f"the room's {float(cfg.synthetic_hfov_deg):g} degree camera")
 
 
 def dataset_camera(cfg, width: int, height: int) -> camera_lib.Camera:
@@ -198,7 +247,7 @@ def dataset_camera(cfg, width: int, height: int) -> camera_lib.Camera:
   any crop or resize (rotate it with `camera.rotate_yaw` for an evaluation angle).
   """
   if cfg.fx or cfg.hfov_deg:
-    fx, fy, cx, cy = _intrinsics(cfg, width, height)
+    fx, fy, cx, cy = _intrinsics(cfg, width, height)[:4]
   else:
     fx, fy, cx, cy = replica.scaled_intrinsics(width, height)
   return camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
@@ -246,7 +295,11 @@ def _dataset_input(cfg, poses) -> InputView:
       truth[pose] = preprocess(gt, None, cam, **kw)[0]
   if not has_gt:
     print(f"note: {root} has no gt/ folder; no PSNR/SSIM against ground truth")
-  return InputView(image_p, depth_p, cam_p, os.path.basename(paths["input"]), truth)
+  source, detail = (("config", "input.fx/fy" if cfg.fx else "input.hfov_deg")
+                    if cfg.fx or cfg.hfov_deg else
+                    ("dataset", f"Replica's intrinsics scaled to {w}x{h}"))
+  return InputView(image_p, depth_p, cam_p, os.path.basename(paths["input"]), truth, source,
+                   detail)
 
 
 def load_input(cfg, poses) -> InputView:
@@ -265,9 +318,9 @@ def load_input(cfg, poses) -> InputView:
   check_image_size(image.shape, f"input image {cfg.image}")
   check_aspect_change((w, h), cfg, f"input image {cfg.image}")
   depth = _read_depth(cfg.depth, cfg.depth_png_scale, (h, w))
-  fx, fy, cx, cy = _intrinsics(cfg, w, h)
+  fx, fy, cx, cy, source, detail = _intrinsics(cfg, w, h, cfg.image)
   cam = camera_lib.make_camera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
   width, height = working_size(cfg, (w, h))
   image, depth, cam = preprocess(image, depth, cam, crop_multiple=cfg.crop_multiple,
                                  width=width, height=height)
-  return InputView(image, depth, cam, cfg.image)
+  return InputView(image, depth, cam, cfg.image, {}, source, detail)
