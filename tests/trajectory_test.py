@@ -1,5 +1,6 @@
 """Tests for fd_jax.data.trajectory (Nerfstudio transforms.json / camera_path.json)."""
 
+import dataclasses
 import json
 import math
 
@@ -138,6 +139,39 @@ def test_nerfstudio_camera_path(tmp_path):
     assert (r.fx, r.fy, r.cx, r.cy, r.width, r.height) == (pytest.approx(f), pytest.approx(f),
                                                            320.0, 180.0, 640, 360)
   assert len(trajectory.read_trajectory(path)) == 4
+
+
+def test_write_camera_path_then_read(tmp_path):
+  cams = [trajectory.CameraRecord(_rigid(s), 300.0, 310.5, 160.0, 90.0, 320, 180)
+          for s in range(3)]
+  path = str(tmp_path / "camera_path.json")
+  trajectory.write_camera_path(path, cams, fps=24)
+  meta = json.loads(open(path).read())
+  assert (meta["render_width"], meta["render_height"], meta["fps"], meta["seconds"]) == (
+      320, 180, 24.0, 0.125)
+  assert len(meta["keyframes"]) == len(meta["camera_path"]) == 3
+  assert meta["keyframes"][1]["matrix"] == meta["camera_path"][1]["camera_to_world"]
+  back = trajectory.read_trajectory(path)
+  for a, b in zip(cams, back):
+    np.testing.assert_array_equal(a.c2w, b.c2w)
+    assert b.fy == pytest.approx(a.fy, rel=1e-12) and b.fx == b.fy  # fx is not stored
+    assert (b.cx, b.cy, b.width, b.height) == (160.0, 90.0, 320, 180)
+  with pytest.raises(ValueError, match="one image size"):
+    trajectory.write_camera_path(path, [cams[0], dataclasses.replace(cams[1], width=64)],
+                                 fps=24)
+
+
+def test_relative_to_makes_the_reference_the_identity():
+  cams = [trajectory.CameraRecord(_rigid(s), 1.0, 1.0, 0.5, 0.5, 1, 1) for s in range(3)]
+  rel = trajectory.relative_to(cams, cams[1])
+  np.testing.assert_allclose(rel[1].c2w, np.eye(4), atol=1e-12)
+  # Relative poses between cameras are unchanged: inv(c0) @ c2 in both frames.
+  np.testing.assert_allclose(np.linalg.inv(rel[0].c2w) @ rel[2].c2w,
+                             np.linalg.inv(cams[0].c2w) @ cams[2].c2w, atol=1e-12)
+  # A point seen by camera 2 has the same camera coordinates in either frame.
+  point = np.array([0.3, -0.2, 1.5, 1.0])
+  np.testing.assert_allclose(rel[2].viewmat @ (cams[1].viewmat @ point),
+                             cams[2].viewmat @ point, atol=1e-12)
 
 
 # --- errors -------------------------------------------------------------------------------

@@ -15,11 +15,15 @@
   then the width and height come from `w h` or from the frame's image file). `fl_y`
   defaults to `fl_x`, `cx cy` to the image centre. Distortion coefficients are ignored
   (pinhole cameras only).
-  `camera_path.json` (what the Nerfstudio viewer exports, what `ns-render` replays):
+  `camera_path.json` (what the Nerfstudio viewer exports and loads, what `ns-render`
+  replays):
   `camera_path[]` with `camera_to_world` (a flattened row-major 4x4, or nested) and `fov`
   (VERTICAL field of view in degrees), plus top-level `render_width`, `render_height`;
   fx = fy = render_height / (2 tan(fov / 2)) and the principal point at the image centre,
   as `ns-render` does. Only `camera_type` "perspective" is supported.
+
+  `relative_to(cameras, reference)` re-expresses cameras in the frame of one of them
+  (e.g. a dataset's first frame as I0).
 
   A `CameraRecord` holds c2w float64 [4, 4] (OpenCV axes, camera-to-world, metres) and
   the pinhole intrinsics in pixels (fx, fy, cx, cy; pixel centres at +0.5) of a
@@ -43,7 +47,8 @@ from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["CameraRecord", "read_trajectory", "read_transforms", "read_camera_path",
-           "write_transforms", "opengl_to_opencv", "opencv_to_opengl", "RIGID_TOL"]
+           "write_transforms", "write_camera_path", "relative_to", "opengl_to_opencv",
+           "opencv_to_opengl", "RIGID_TOL"]
 
 RIGID_TOL = 1e-4  # Largest |R^T R - I| entry of a rotation read from a file.
 _IMAGE_SUFFIXES = ("", ".png", ".jpg", ".jpeg")  # Blender's file_path omits the suffix.
@@ -278,3 +283,41 @@ def write_transforms(path: str, cameras, *, file_paths=None) -> None:
                  h=int(cam.height))
     frames.append(frame)
   io_lib.save_json(path, {"camera_model": "OPENCV", "frames": frames})
+
+
+def write_camera_path(path: str, cameras, *, fps: float) -> None:
+  """Writes `cameras` (CameraRecords, OpenCV axes, one image size) as a Nerfstudio
+  viewer `camera_path.json`: every camera is both a keyframe (what the viewer's "load
+  path" reads) and a frame of `camera_path` (what `ns-render` replays), at `fps`.
+
+  The format holds a vertical field of view only: fy is kept (fov from it), fx and the
+  principal point are not (read back, fx = fy and the principal point is the centre).
+  Written atomically.
+  """
+  cameras = list(cameras)
+  if not cameras:
+    raise ValueError("no cameras to write")
+  sizes = {(int(c.width), int(c.height)) for c in cameras}
+  if len(sizes) != 1:
+    raise ValueError(f"camera_path.json holds one image size; got {sorted(sizes)}")
+  ((width, height),) = sizes
+  frames = []
+  for cam in cameras:
+    frames.append({"camera_to_world": opencv_to_opengl(cam.c2w).flatten().tolist(),
+                   "fov": math.degrees(2 * math.atan(0.5 * height / float(cam.fy))),
+                   "aspect": width / height})
+  keyframes = [{"matrix": f["camera_to_world"], "fov": f["fov"], "aspect": f["aspect"],
+                "override_transition_enabled": False, "override_transition_sec": None}
+               for f in frames]
+  io_lib.save_json(path, {
+      "default_fov": frames[0]["fov"], "default_transition_sec": 1.0 / float(fps),
+      "keyframes": keyframes, "camera_type": "perspective", "render_height": height,
+      "render_width": width, "fps": float(fps), "seconds": len(frames) / float(fps),
+      "is_cycle": False, "smoothness_value": 0.0, "camera_path": frames})
+
+
+def relative_to(cameras, reference: CameraRecord) -> list[CameraRecord]:
+  """`cameras` with their c2w in `reference`'s camera frame (reference^-1 @ c2w):
+  `reference` itself becomes the identity, as I0 is in fd_jax."""
+  to_ref = reference.viewmat
+  return [dataclasses.replace(c, c2w=to_ref @ c.c2w) for c in cameras]
