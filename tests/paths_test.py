@@ -43,7 +43,8 @@ def test_parse_string_list_and_tuples():
     ("left:0.3", r"entry 1 'left:0.3': missing a number of steps; write 'left:AMOUNT:STEPS' "
      r"\(amount in metres\)"),
     ("left:0.3:", r"entry 1 'left:0.3:': missing a number of steps"),
-    ("left::2", r"entry 1 'left::2': missing a number of steps"),
+    ("left::2", r"entry 1 'left::2': missing an amount; write 'left:AMOUNT:STEPS'"),
+    ("left::", r"entry 1 'left::': missing an amount and a number of steps"),
     ("left:far:2", r"entry 1 'left:far:2': amount 'far' is not a number"),
     ("left:0.3:two", r"steps 'two' is not a number"),
     ("left:nan:2", r"amount 'nan' is not finite"),

@@ -102,8 +102,10 @@ def _move(fields, what: str, index: int, entry) -> Move:
     raise _entry_error(what, index, entry, f"unknown move {name!r}; use one of "
                        f"{', '.join(MOVES)}")
   unit = UNITS[MOVES[name][0]]
-  if len(fields) < 3 or any(isinstance(f, str) and not f.strip() for f in fields[1:3]):
-    missing = "an amount and a number of steps" if len(fields) < 2 else "a number of steps"
+  blank = [k >= len(fields) or (isinstance(fields[k], str) and not fields[k].strip())
+           for k in (1, 2)]
+  if any(blank):
+    missing = " and ".join(w for w, b in zip(("an amount", "a number of steps"), blank) if b)
     raise _entry_error(what, index, entry, f"missing {missing}; write "
                        f"'{name}:AMOUNT:STEPS' (amount in {unit})")
   if len(fields) > 3:
