@@ -31,6 +31,8 @@ def test_parse_string_list_and_tuples():
   assert paths.parse_path(("backward:0.5:3,turn_left:30:3",)) == want
   assert paths.parse_path([("backward", 0.5, 3), ("turn_left", "30", 3.0)]) == want
   assert [m.spec for m in want] == ["backward:0.5:3", "turn_left:30:3"]
+  exact = paths.Move("left", 0.1 + 0.2, 7)
+  assert paths.parse_path(exact.spec) == [exact]  # the spec string round-trips
   assert paths.parse_path("orbit:-20:4") == [paths.Move("orbit", -20.0, 4)]
 
 

@@ -70,8 +70,9 @@ class Move:
 
   @property
   def spec(self) -> str:
-    """The entry as a spec string, e.g. 'backward:0.5:3'."""
-    return f"{self.name}:{self.amount:g}:{self.steps}"
+    """The entry as a spec string, e.g. 'backward:0.5:3' (the amount exact: repr)."""
+    amount = repr(float(self.amount))
+    return f"{self.name}:{amount[:-2] if amount.endswith('.0') else amount}:{self.steps}"
 
 
 def _entry_error(what: str, index: int, entry, problem: str) -> UserError:
