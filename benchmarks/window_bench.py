@@ -87,7 +87,8 @@ def main():
         eps2d=renderer.eps2d, tile_capacity=cap.tile_capacity,
         max_intersections=cap.max_intersections, frames_per_iter=0,
         background=renderer.background, crop_width=crop[0], crop_height=crop[1],
-        max_visible=cap.max_visible if "visible" in mode else 0)
+        max_visible=cap.max_visible if "visible" in mode else 0,
+        loss=o.loss, optimizer=o.optimizer, ssim_weight=o.ssim_weight)
     optimiser, step = optimise.make_optimise_step(settings, cam.K)
     s = jax.tree_util.tree_map(jnp.copy, scene)
     state = optimiser.init(optimise.trainable(s))

@@ -168,6 +168,12 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.optimise.lr_log_scales = 3e-3
   c.optimise.lr_opacity = 1e-2
   c.optimise.lr_sh = 2e-2
+  # The loss (fd_jax.completion.losses.LOSSES: l1, the published loss, or l1_dssim =
+  # (1 - w) L1 + w (1 - SSIM) as in 3DGS) and the optimiser applied per parameter group
+  # at the rates above (fd_jax.completion.optimise.OPTIMIZERS: adam).
+  c.optimise.loss = "l1"
+  c.optimise.ssim_weight = 0.2  # w of l1_dssim (3DGS's value).
+  c.optimise.optimizer = "adam"
   c.optimise.input_frame_weight = 1.0  # Weight of I0 relative to completed frames.
   c.optimise.log_every = 10  # Log the L1 loss every this many steps (and the last).
 

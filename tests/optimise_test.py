@@ -7,10 +7,13 @@ import types
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 import reference_rasterizer as ref
 
+from fd_jax.completion import losses
 from fd_jax.completion import optimise
+from fd_jax.errors import UserError
 from fd_jax.splatting import camera, rasterizer
 from fd_jax.splatting import gaussians as gs
 
@@ -110,7 +113,7 @@ def _settings(problem, frames_per_iter):
   return optimise.OptimiseSettings(
       lrs=LRS, width=W, height=H, tile_size=8, eps2d=0.3, tile_capacity=problem.tile_capacity,
       max_intersections=problem.max_intersections, frames_per_iter=frames_per_iter,
-      background=BACKGROUND)
+      background=BACKGROUND, loss="l1", optimizer="adam", ssim_weight=0.2)
 
 
 @pytest.fixture(scope="module")
@@ -373,3 +376,117 @@ def test_frozen_leaves_are_skipped_and_leave_the_others_unchanged(problem, full_
   n_state = sum(x.size for x in jax.tree_util.tree_leaves(state))
   n_live = sum(np.asarray(getattr(problem.scene, k)).size for k, lr in frozen if lr)
   assert n_state <= 2 * n_live + 16  # Adam's two moments of the live leaves (+ counts)
+
+
+# --- loss and optimiser by name ---------------------------------------------------------
+
+
+def _pre_registry_step(settings, K):
+  """The step as it was before the loss and optimiser became choices (whole frames, all
+  slots): per-leaf optax.adam, the weighted mean of per-frame L1, only live leaves
+  differentiated. The `l1` / `adam` choice must reproduce it bit for bit."""
+  lrs = dict(settings.lrs)
+  optimiser = optax.multi_transform(
+      {k: optax.adam(lrs[k]) if lrs[k] else optax.set_to_zero() for k in optimise.TRAINABLE},
+      {k: k for k in optimise.TRAINABLE})
+  background = jnp.asarray(settings.background, jnp.float32)
+
+  def loss_fn(params, scene, frames):
+    scene = dataclasses.replace(scene, **params)
+
+    def render(viewmat, k):
+      out = rasterizer.rasterize(*gs.activated(scene), viewmat, k, width=settings.width,
+                                 height=settings.height, sh_degree=scene.sh_degree,
+                                 background=background, tile_size=settings.tile_size,
+                                 eps2d=settings.eps2d, tile_capacity=settings.tile_capacity,
+                                 max_intersections=settings.max_intersections,
+                                 max_visible=settings.max_visible)
+      return out.rgb, out.overflow
+
+    f = frames.weights.shape[0]
+    ks = jnp.broadcast_to(jnp.asarray(K, jnp.float32), (f, 3, 3))
+    rgb, overflow = jax.vmap(render)(frames.viewmats, ks)
+    l1 = jnp.mean(jnp.abs(rgb - frames.targets), axis=(1, 2, 3))
+    return jnp.sum(frames.weights * l1) / jnp.sum(frames.weights), jnp.max(overflow)
+
+  live = tuple(k for k, lr in settings.lrs if lr)
+
+  def step(scene, opt_state, frames, key):
+    del key
+    params = optimise.trainable(scene)
+    (loss, overflow), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        {k: params[k] for k in live}, scene, frames)
+    grads = {k: grads[k] if k in grads else jnp.zeros_like(v) for k, v in params.items()}
+    updates, opt_state = optimiser.update(grads, opt_state, params)
+    params = optax.apply_updates(params, updates)
+    return dataclasses.replace(scene, **params), opt_state, {"loss": loss, "overflow": overflow}
+
+  return optimiser, jax.jit(step, donate_argnums=(0, 1))
+
+
+def test_l1_adam_choice_reproduces_the_pre_registry_step_bit_for_bit(problem, full_step):
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 3.0, 0.5])
+  reference = _pre_registry_step(_settings(problem, 0), problem.cams[0].K)
+  ours, ours_aux = _iterate(full_step, problem.scene, frames, 3)
+  theirs, theirs_aux = _iterate(reference, problem.scene, frames, 3)
+  _assert_same_step((ours, ours_aux), (theirs, theirs_aux))
+  assert not np.array_equal(np.asarray(ours.means), np.asarray(problem.scene.means))
+
+
+def test_l1_dssim_step_loss_is_the_weighted_3dgs_loss_of_the_reference_render(problem):
+  settings = dataclasses.replace(_settings(problem, 0), loss="l1_dssim", ssim_weight=0.3)
+  pair = optimise.make_optimise_step(settings, problem.cams[0].K)
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 3.0, 0.0])
+  _, _, aux = _run(pair, problem.scene, frames)
+  want = []
+  for i in (0, 1):
+    rgb = _reference_rgb(problem.scene, problem.cams[i])
+    want.append(0.7 * np.mean(np.abs(rgb - t[i]))
+                + 0.3 * (1 - float(losses.ssim_3dgs(jnp.asarray(rgb, jnp.float32), t[i]))))
+  assert float(aux["loss"]) == pytest.approx((want[0] + 3.0 * want[1]) / 4.0, abs=3e-5)
+  l1_only = _run(optimise.make_optimise_step(_settings(problem, 0), problem.cams[0].K),
+                 problem.scene, frames)[2]
+  assert float(aux["loss"]) != pytest.approx(float(l1_only["loss"]), abs=1e-3)
+
+
+def test_a_registered_optimizer_is_applied_per_leaf_at_its_rate(problem):
+  """SGD moves a leaf by -lr * gradient: ten times the sh rate, ten times the sh step, the
+  other leaves' steps unchanged (and no optimiser state at all, unlike Adam's moments)."""
+  optimise.register_optimizer("test_sgd", optax.sgd)
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 1.0, 0.0])
+  try:
+    new = {}
+    for scale in (1.0, 10.0):
+      lrs = tuple((k, lr * scale if k == "sh" else lr) for k, lr in LRS)
+      settings = dataclasses.replace(_settings(problem, 0), optimizer="test_sgd", lrs=lrs)
+      pair = optimise.make_optimise_step(settings, problem.cams[0].K)
+      assert not jax.tree_util.tree_leaves(pair[0].init(optimise.trainable(problem.scene)))
+      new[scale] = _run(pair, problem.scene, frames)[0]
+  finally:
+    del optimise.OPTIMIZERS["test_sgd"]
+  for name, lr in LRS:
+    old = np.asarray(getattr(problem.scene, name), np.float64)
+    step1, step10 = (np.asarray(getattr(new[s], name), np.float64) - old for s in (1.0, 10.0))
+    if lr == 0.0:
+      np.testing.assert_array_equal(step1, 0.0, err_msg=name)
+    elif name == "sh":
+      assert np.abs(step1).max() > 0
+      np.testing.assert_allclose(step10, 10.0 * step1, rtol=1e-3, atol=1e-6, err_msg=name)
+    else:
+      np.testing.assert_array_equal(step10, step1, err_msg=name)
+
+
+def test_unknown_optimizer_and_bad_config_are_user_errors():
+  with pytest.raises(UserError, match=r"unknown optimise.optimizer 'adamw2'.*'adam'"):
+    optimise.make_optimiser(LRS, "adamw2")
+  ok = dict(loss="l1", optimizer="adam", ssim_weight=0.2)
+  optimise.check_config(types.SimpleNamespace(**ok))
+  for bad, match in ((dict(loss="ssim"), "optimise.loss"),
+                     (dict(optimizer="lion"), "optimise.optimizer"),
+                     (dict(ssim_weight=1.5), "ssim_weight"),
+                     (dict(ssim_weight="0.2"), "ssim_weight")):
+    with pytest.raises(UserError, match=match):
+      optimise.check_config(types.SimpleNamespace(**{**ok, **bad}))

@@ -1,11 +1,18 @@
-"""Merge optimisation: Adam over every Gaussian parameter against all frames so far.
+"""Merge optimisation: an optimiser over every Gaussian parameter against all frames so far.
 
   Frames live in fixed-size stacks so the jitted step never retraces as frames are added:
     targets [F, H, W, 3] float32, viewmats [F, 4, 4], weights [F] (0 = unused slot).
-  Loss = sum_f w_f * mean |render_f - target_f| / sum_f w_f   (L1 averaged over frames),
-  over `frames_per_iter` frames drawn per step with probability proportional to w
-  (all F frames when it is 0); the `newest` frame, when set, is always one of them.
+  Loss = sum_f w_f * loss(render_f, target_f) / sum_f w_f   (averaged over frames), with
+  `loss` named by `settings.loss` (`fd_jax.completion.losses`: L1 by default, the
+  published loss; or L1 + D-SSIM as in 3DGS), over `frames_per_iter` frames drawn per
+  step with probability proportional to w (all F frames when it is 0); the `newest`
+  frame, when set, is always one of them.
   Trainable leaves: means, quats, log_scales, opacity_logits, sh; `valid` is fixed.
+
+  Optimisers: OPTIMIZERS maps `settings.optimizer` to `factory(learning_rate) ->
+  optax.GradientTransformation` (`adam`: optax.adam, the published optimiser). Each leaf
+  gets its own transformation at its own learning rate (`settings.lrs`); a leaf with rate
+  0 is frozen. `register_optimizer(name, factory)` adds one.
 
   Crops (`crop_width` x `crop_height` > 0): each drawn frame is rendered, and scored, in
   a window of that size only (random patches, as in patch-based NeRF / 3DGS training),
@@ -19,19 +26,40 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from fd_jax.completion import losses
+from fd_jax.errors import UserError
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import rasterizer
 
-__all__ = ["Frames", "OptimiseSettings", "make_optimiser", "make_optimise_step", "trainable",
+__all__ = ["Frames", "OptimiseSettings", "OPTIMIZERS", "register_optimizer",
+           "check_optimizer_name", "check_config", "make_optimiser", "make_optimise_step", "trainable",
            "crop_size"]
 
 TRAINABLE = ("means", "quats", "log_scales", "opacity_logits", "sh")
+
+OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = {
+    "adam": optax.adam,
+}
+
+
+def register_optimizer(name: str,
+                       factory: Callable[[float], optax.GradientTransformation]) -> None:
+  """Adds (or replaces) `name`: `factory(learning_rate)` -> an optax transformation (one
+  per trainable leaf, each at the leaf's learning rate)."""
+  OPTIMIZERS[name] = factory
+
+
+def check_optimizer_name(name: str) -> None:
+  """An unknown `optimise.optimizer` is a UserError listing the known ones."""
+  if name not in OPTIMIZERS:
+    raise UserError(f"unknown optimise.optimizer {name!r}; choose one of {sorted(OPTIMIZERS)} "
+                    "or add one with fd_jax.completion.optimise.register_optimizer")
 
 
 class Frames(NamedTuple):
@@ -60,17 +88,33 @@ class OptimiseSettings:
   crop_width: int = 0  # 0 = whole frames
   crop_height: int = 0
   max_visible: int = 0  # Gaussians that touch a rendered frame or window; 0 = all
+  # Names in losses.LOSSES / OPTIMIZERS and the D-SSIM weight (config.optimise's fields;
+  # no defaults here, configs/default.py holds them).
+  loss: str = dataclasses.field(kw_only=True)
+  optimizer: str = dataclasses.field(kw_only=True)
+  ssim_weight: float = dataclasses.field(kw_only=True)
+
+
+def check_config(optimise_cfg) -> None:
+  """`config.optimise`'s loss, optimiser and D-SSIM weight, checked before any work."""
+  losses.check_loss_name(optimise_cfg.loss)
+  check_optimizer_name(optimise_cfg.optimizer)
+  w = optimise_cfg.ssim_weight
+  if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0:
+    raise UserError(f"optimise.ssim_weight={w!r} must be a number in [0, 1] (3DGS uses 0.2)")
 
 
 def trainable(scene: gs.GaussianScene) -> dict:
   return {k: getattr(scene, k) for k in TRAINABLE}
 
 
-def make_optimiser(lrs) -> optax.GradientTransformation:
-  """Adam per leaf; a leaf with learning rate 0 is frozen (no moments, zero updates)."""
-  lrs = dict(lrs)
+def make_optimiser(lrs, name: str) -> optax.GradientTransformation:
+  """OPTIMIZERS[name] per leaf at its learning rate; a leaf with learning rate 0 is
+  frozen (no optimiser state, zero updates)."""
+  check_optimizer_name(name)
+  lrs, factory = dict(lrs), OPTIMIZERS[name]
   return optax.multi_transform(
-      {k: optax.adam(lrs[k]) if lrs[k] else optax.set_to_zero() for k in TRAINABLE},
+      {k: factory(lrs[k]) if lrs[k] else optax.set_to_zero() for k in TRAINABLE},
       {k: k for k in TRAINABLE})
 
 
@@ -103,9 +147,11 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
   """Returns a jitted `step(scene, opt_state, frames, key) -> (scene, opt_state, aux)`.
 
   aux = {"loss": scalar, "overflow": max dropped intersections over rendered frames}.
-  The scene and optimiser state buffers are donated.
+  The scene and optimiser state buffers are donated. The loss and the optimiser are
+  those `settings` names; the step closes over them (one compiled program per settings).
   """
-  optimiser = make_optimiser(settings.lrs)
+  optimiser = make_optimiser(settings.lrs, settings.optimizer)
+  frame_loss = jax.vmap(losses.make_loss(settings))
   background = jnp.asarray(settings.background, jnp.float32)
 
   cropped = bool(settings.crop_width and settings.crop_height)
@@ -148,8 +194,8 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
       targets = jax.vmap(lambda t, o: jax.lax.dynamic_slice(
           t, (o[1], o[0], 0), (height, width, 3)))(targets, origin)
     rgb, overflow = jax.vmap(render_frame, in_axes=(None, 0, 0))(scene, frames.viewmats[idx], ks)
-    l1 = jnp.mean(jnp.abs(rgb - targets), axis=(1, 2, 3))
-    return jnp.sum(weights * l1) / jnp.sum(weights), jnp.max(overflow)
+    per_frame = frame_loss(rgb, targets)
+    return jnp.sum(weights * per_frame) / jnp.sum(weights), jnp.max(overflow)
 
   # Only leaves with a learning rate are differentiated: with the geometry frozen the
   # projection's backward (means, rotations, scales) is not computed at all.

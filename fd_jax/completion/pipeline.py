@@ -25,6 +25,7 @@ import numpy as np
 
 from fd_jax import backends
 from fd_jax.completion import masking
+from fd_jax.completion import optimise
 from fd_jax.completion import outputs
 from fd_jax.completion import reproject
 from fd_jax.completion import schedule as schedule_lib
@@ -51,6 +52,7 @@ def validate_config(config) -> None:
       (backends.DEPTH_ESTIMATORS, "depth", config.depth.backend),
       (stages.PREDICTORS, "predictor", config.predictor.backend)):
     backends.check_backend_name(registry, kind, name)
+  optimise.check_config(config.optimise)
   if config.optimise.geometry not in ("auto", "on", "off"):
     raise UserError(f"optimise.geometry {config.optimise.geometry!r} is unknown; use auto, on "
                     "or off")

@@ -4,7 +4,8 @@
   complete_view (host)    inpaint the hole (prompt t0) and estimate / align its depth
   lift          (jitted)  predictor on the completed view -> keep hole pixels -> to world
                           -> written into free slots of the fixed-capacity scene
-  fit           (jitted)  Adam blocks over every frame so far (L1)
+  fit           (jitted)  optimiser blocks over every frame so far (`optimise.loss`,
+                          `optimise.optimizer`: L1 and Adam by default)
 
 State between stages is a `RunState` (scene, frames, root key); stages return new values and
 never mutate. Images are float32 [H, W, 3] in [0, 1], masks bool [H, W], depth float32 [H, W]
@@ -300,7 +301,8 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
       tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
       frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
       background=renderer.background,
-      crop_width=crop[0], crop_height=crop[1], max_visible=cap.max_visible)
+      crop_width=crop[0], crop_height=crop[1], max_visible=cap.max_visible,
+      loss=str(o.loss), optimizer=str(o.optimizer), ssim_weight=float(o.ssim_weight))
   pad = n_slots - len(state.frames)
   first = state.frames[0]
   targets = np.stack([f.image for f in state.frames] + [first.image] * pad)
@@ -317,6 +319,7 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   for it in range(iters):
     scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))
     if (it + 1) % int(o.log_every) == 0 or it + 1 == iters:
-      log(f"    optimise {it + 1}/{iters}: L1 {float(aux['loss']):.4f}"
+      log(f"    optimise {it + 1}/{iters}: {'L1' if o.loss == 'l1' else o.loss} "
+          f"{float(aux['loss']):.4f}"
           + (f"  (overflow {int(aux['overflow'])})" if int(aux["overflow"]) else ""))
   return dataclasses.replace(state, scene=scene)
