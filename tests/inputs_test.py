@@ -152,7 +152,7 @@ def _image_config(image_path, depth_path="", **intrinsics):
 def test_load_input_image_depth_and_intrinsics(image_files):
   image_path, depth_path, rgb, depth = image_files
   c = _image_config(image_path, depth_path, fx=120.0, fy=110.0, cx=97.3, cy=61.8)
-  view = inputs.load_input(c.input, [schedule.Pose(0.0), schedule.Pose(10.0)])
+  view = inputs.load_input(c.input, [schedule.Pose.yaw(0.0), schedule.Pose.yaw(10.0)])
   np.testing.assert_allclose(view.image, _block_mean(rgb[1:129, 4:196] / 255.0, 2), atol=1e-6)
   assert view.depth.shape == (64, 96) and view.depth.dtype == np.float32
   assert np.all(np.isin(view.depth, depth[1:129, 4:196]))
@@ -265,11 +265,11 @@ def test_load_replica_scene_with_ground_truth(suite):
                              atol=1e-5)
   assert view.name == "0_4.jpg"
   # Ground truth at the input and every Replica angle, none for the backward pose.
-  assert set(view.ground_truth) == {schedule.Pose(a) for a in (0.0,) + replica.ANGLES}
-  assert schedule.Pose(0.0, 0.2) in poses
-  np.testing.assert_array_equal(view.ground_truth[schedule.Pose(0.0)], view.image)
+  assert set(view.ground_truth) == {schedule.Pose.yaw(a) for a in (0.0,) + replica.ANGLES}
+  assert schedule.Pose.yaw(0.0).backward(0.2) in poses
+  np.testing.assert_array_equal(view.ground_truth[schedule.Pose.yaw(0.0)], view.image)
   for a in replica.ANGLES:
-    gt = view.ground_truth[schedule.Pose(a)]
+    gt = view.ground_truth[schedule.Pose.yaw(a)]
     assert gt.shape == view.image.shape == (32, 64, 3)
     want = _block_mean(_read_rgb(p["gt"][a])[16:80, 16:144], 2)
     np.testing.assert_allclose(gt, want, atol=1e-5)
@@ -320,7 +320,7 @@ def test_load_replica_scene_only_has_ground_truth_at_replica_angles(suite):
   c = _dataset_config(suite, preset="", backward=0.0)
   c.schedule.angles = (5.0, -10.0)
   view, _ = _load(c)
-  assert set(view.ground_truth) == {schedule.Pose(0.0), schedule.Pose(-10.0)}
+  assert set(view.ground_truth) == {schedule.Pose.yaw(0.0), schedule.Pose.yaw(-10.0)}
 
 
 def test_replica_scene_errors(suite):
@@ -350,7 +350,7 @@ def test_replica_missing_ground_truth_file(suite_copy):
   # Not asked for: no error.
   c = _dataset_config(suite_copy, preset="published_script")
   view, _ = _load(c)
-  assert set(view.ground_truth) == {schedule.Pose(a) for a in (-10.0, 0.0, 10.0)}
+  assert set(view.ground_truth) == {schedule.Pose.yaw(a) for a in (-10.0, 0.0, 10.0)}
 
 
 def test_replica_ground_truth_of_the_wrong_size(suite_copy):
@@ -363,7 +363,7 @@ def test_replica_ground_truth_of_the_wrong_size(suite_copy):
 def test_replica_without_gt_folder(suite_copy, capsys):
   shutil.rmtree(os.path.join(suite_copy, "gt"))
   view, _ = _load(_dataset_config(suite_copy))
-  assert set(view.ground_truth) == {schedule.Pose(0.0)}
+  assert set(view.ground_truth) == {schedule.Pose.yaw(0.0)}
   assert "no gt/ folder" in capsys.readouterr().out
 
 

@@ -36,22 +36,24 @@ def test_presets():
 @pytest.mark.parametrize("name", sorted(schedule.PRESETS))
 def test_preset_replaces_the_angles(name):
   poses = schedule.poses_from_config(_schedule(angles=(1.0, 2.0), preset=name))
-  assert poses == [Pose(a) for a in schedule.PRESETS[name]]
+  assert poses == [Pose.yaw(a) for a in schedule.PRESETS[name]]
 
 
 def test_default_config_schedule():
   c = default.get_config()
-  assert schedule.poses_from_config(c.schedule) == [Pose(float(a)) for a in c.schedule.angles]
+  assert schedule.poses_from_config(c.schedule) == [Pose.yaw(float(a))
+                                                    for a in c.schedule.angles]
   c.schedule.angles = (5.0, -15.0)
   c.schedule.backward = 0.25
-  assert schedule.poses_from_config(c.schedule) == [Pose(5.0), Pose(-15.0), Pose(0.0, 0.25)]
+  back = Pose.yaw(0.0).backward(0.25)
+  assert schedule.poses_from_config(c.schedule) == [Pose.yaw(5.0), Pose.yaw(-15.0), back]
   c.schedule.preset = "published_script"
-  assert schedule.poses_from_config(c.schedule) == [Pose(-10.0), Pose(10.0), Pose(0.0, 0.25)]
+  assert schedule.poses_from_config(c.schedule) == [Pose.yaw(-10.0), Pose.yaw(10.0), back]
 
 
 def test_angles_are_converted_to_float_in_order():
   poses = schedule.poses_from_config(_schedule(angles=[3, "-7.5", 12.0]))
-  assert poses == [Pose(3.0), Pose(-7.5), Pose(12.0)]
+  assert poses == [Pose.yaw(3.0), Pose.yaw(-7.5), Pose.yaw(12.0)]
   assert all(isinstance(p.yaw_deg, float) for p in poses)
 
 
@@ -88,16 +90,16 @@ def test_near_limit_angles_are_accepted():
 
 
 @pytest.mark.parametrize("pose, key, tag", [
-    (Pose(-30.0), "-30", "-30"),
-    (Pose(10.0), "10", "+10"),
-    (Pose(0.0), "0", "+00"),
-    (Pose(5.0), "5", "+05"),
-    (Pose(-5.0), "-5", "-05"),
-    (Pose(2.5), "2.5", None),
-    (Pose(0.0, 0.2), "back0.2", "back0.2"),
-    (Pose(0.0, 1.0), "back1", "back1"),
-    (Pose(10.0, 0.5), "back0.5_yaw+10", "back0.5_yaw+10"),
-    (Pose(-20.0, 0.5), "back0.5_yaw-20", "back0.5_yaw-20"),
+    (Pose.yaw(-30.0), "-30", "-30"),
+    (Pose.yaw(10.0), "10", "+10"),
+    (Pose.yaw(0.0), "0", "+00"),
+    (Pose.yaw(5.0), "5", "+05"),
+    (Pose.yaw(-5.0), "-5", "-05"),
+    (Pose.yaw(2.5), "2.5", None),
+    (Pose.yaw(0.0).backward(0.2), "back0.2", "back0.2"),
+    (Pose.yaw(0.0).backward(1.0), "back1", "back1"),
+    (Pose.yaw(10.0).backward(0.5), "back0.5_yaw+10", "back0.5_yaw+10"),
+    (Pose.yaw(-20.0).backward(0.5), "back0.5_yaw-20", "back0.5_yaw-20"),
 ])
 def test_key_and_file_tag(pose, key, tag):
   assert pose.key == key
@@ -142,7 +144,7 @@ def _centre_and_axes(cam):
 @pytest.mark.parametrize("yaw", [0.0, 10.0, -30.0, 45.0])
 def test_pose_camera_yaw_turns_about_the_own_y_axis(yaw):
   cam, rot, centre = _cam0(seed=3)
-  c, axes = _centre_and_axes(Pose(yaw).camera(cam))
+  c, axes = _centre_and_axes(Pose.yaw(yaw).camera(cam))
   np.testing.assert_allclose(c, centre, atol=1e-5)  # Pure rotation: the centre stays.
   a = math.radians(yaw)
   # In the old camera's axes the new z axis is (sin a, 0, cos a): toward +x for a > 0.
@@ -156,7 +158,7 @@ def test_pose_camera_yaw_then_backward(yaw, back):
   """The centre moves `back` metres along -z of the YAWED camera."""
   for seed in (None, 4):
     cam, rot, centre = _cam0(seed)
-    moved = Pose(yaw, back).camera(cam)
+    moved = Pose.yaw(yaw).backward(back).camera(cam)
     c, axes = _centre_and_axes(moved)
     a = math.radians(yaw)
     z_new = rot.T @ [math.sin(a), 0.0, math.cos(a)]
@@ -173,7 +175,7 @@ def test_pose_camera_yaw_then_backward(yaw, back):
 
 def test_pose_camera_at_origin_backward_only():
   cam, _, _ = _cam0()
-  c, axes = _centre_and_axes(Pose(0.0, 0.3).camera(cam))
+  c, axes = _centre_and_axes(Pose.yaw(0.0).backward(0.3).camera(cam))
   np.testing.assert_allclose(c, [0.0, 0.0, -0.3], atol=1e-6)
   np.testing.assert_allclose(axes, np.eye(3), atol=1e-6)
 
@@ -184,12 +186,145 @@ def test_pose_camera_at_origin_backward_only():
 def test_evaluation_poses_adds_the_input_and_sorts():
   poses = schedule.poses_from_config(_schedule(preset="outward10", backward=0.2))
   assert schedule.evaluation_poses(poses) == [
-      Pose(-30.0), Pose(-20.0), Pose(-10.0), Pose(0.0), Pose(10.0), Pose(20.0), Pose(30.0),
-      Pose(0.0, 0.2)]
+      *(Pose.yaw(a) for a in (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)),
+      Pose.yaw(0.0).backward(0.2)]
 
 
 def test_evaluation_poses_orders_backward_poses_last_and_dedups():
-  poses = [Pose(10.0, 0.5), Pose(0.0, 0.2), Pose(5.0), Pose(0.0), Pose(-5.0, 0.2), Pose(5.0)]
+  poses = [Pose.yaw(10.0).backward(0.5), Pose.yaw(0.0).backward(0.2), Pose.yaw(5.0),
+           Pose.yaw(0.0), Pose.yaw(-5.0).backward(0.2), Pose.yaw(5.0)]
   assert schedule.evaluation_poses(poses) == [
-      Pose(0.0), Pose(5.0), Pose(-5.0, 0.2), Pose(0.0, 0.2), Pose(10.0, 0.5)]
-  assert schedule.evaluation_poses([]) == [Pose(0.0)]
+      Pose.yaw(0.0), Pose.yaw(5.0), Pose.yaw(-5.0).backward(0.2), Pose.yaw(0.0).backward(0.2),
+      Pose.yaw(10.0).backward(0.5)]
+  assert schedule.evaluation_poses([]) == [Pose.yaw(0.0)]
+
+
+# --- general poses ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("make, axis", [(Pose.yaw, "y"), (Pose.pitch, "x"), (Pose.roll, "z")])
+@pytest.mark.parametrize("deg", [-30.0, 7.5, 45.0])
+def test_axis_constructors_match_scipy_rotations(make, axis, deg):
+  """Columns = the new camera's axes in I0's frame: scipy's right-handed rotation about
+  that axis (yaw holds rotate_yaw's float32 values, hence its tolerance)."""
+  pose = make(deg)
+  want = Rotation.from_euler(axis, deg, degrees=True).as_matrix()
+  np.testing.assert_allclose(np.array(pose.rotation), want, atol=1e-7)
+  assert pose.is_pure_rotation and pose.translation == (0.0, 0.0, 0.0)
+  np.testing.assert_allclose(pose.yaw_pitch_roll(),
+                             [deg if a == axis else 0.0 for a in "yxz"], atol=1e-5)
+
+
+def test_pitch_looks_up_and_roll_turns_x_toward_y():
+  z = np.array(Pose.pitch(10.0).rotation)[:, 2]
+  assert z[1] < 0 and z[2] > 0  # toward -y: up, as OpenCV's y points down
+  x = np.array(Pose.roll(10.0).rotation)[:, 0]
+  assert x[1] > 0
+
+
+def test_composition_and_yaw_pitch_roll_match_scipy():
+  pose = Pose.yaw(20.0).then(Pose.pitch(-10.0)).then(Pose.roll(5.0))
+  want = Rotation.from_euler("YXZ", [20.0, -10.0, 5.0], degrees=True).as_matrix()
+  np.testing.assert_allclose(np.array(pose.rotation), want, atol=1e-7)
+  np.testing.assert_allclose(pose.yaw_pitch_roll(), (20.0, -10.0, 5.0), atol=1e-5)
+  assert pose.yaw_deg is None and pose.backward_m == 0.0  # not a published pose
+  assert pose.key == "ypr+20-10+5"
+  rng = np.random.default_rng(0)
+  a, b = (Pose(Rotation.random(random_state=s).as_matrix(), rng.normal(size=3)) for s in (1, 2))
+  np.testing.assert_allclose(a.then(b).matrix, a.matrix @ b.matrix, atol=1e-12)
+
+
+def test_from_matrix_round_trips_and_checks_its_input():
+  rot = Rotation.random(random_state=3).as_matrix()
+  c2w = np.eye(4)
+  c2w[:3, :3], c2w[:3, 3] = rot, [0.1, -0.2, 0.3]
+  pose = Pose.from_matrix(c2w)
+  np.testing.assert_array_equal(pose.matrix, c2w)
+  assert not pose.is_pure_rotation
+  assert hash(pose) == hash(Pose.from_matrix(c2w.tolist())) and pose == Pose(rot, c2w[:3, 3])
+  with pytest.raises(UserError, match="last row"):
+    Pose.from_matrix(np.eye(4)[:3])
+  with pytest.raises(UserError, match="proper rotation"):
+    Pose(np.diag([1.0, 1.0, -1.0]))
+  with pytest.raises(UserError, match="3x3 rotation"):
+    Pose(np.eye(3), (0.0, 0.0))
+  with pytest.raises(UserError, match="does not match"):
+    Pose(np.eye(3), published=(10.0, 0.0))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 10.0, -30.0, 2.5, 89.5])
+def test_yaw_pose_camera_is_bit_identical_to_rotate_yaw(yaw):
+  """The published path is rotate_yaw itself, and the general formula [R^T | 0] @ V gives
+  the same bits for a yaw's rotation (it holds yaw_matrix's float32 values)."""
+  for seed in (None, 5):
+    cam, _, _ = _cam0(seed)
+    want = np.asarray(camera.rotate_yaw(cam, yaw).viewmat)
+    np.testing.assert_array_equal(np.asarray(Pose.yaw(yaw).camera(cam).viewmat), want)
+    general = Pose(Pose.yaw(yaw).rotation)  # the same rotation, no published parametrisation
+    assert general.published is None
+    np.testing.assert_array_equal(np.asarray(general.camera(cam).viewmat), want)
+
+
+def test_backward_pose_camera_is_bit_identical_to_move_backward():
+  for yaw, back in ((0.0, 0.2), (10.0, 0.5)):
+    cam, _, _ = _cam0(6)
+    want = camera.move_backward(camera.rotate_yaw(cam, yaw), back).viewmat
+    pose = Pose.yaw(yaw).backward(back)
+    np.testing.assert_array_equal(np.asarray(pose.camera(cam).viewmat), np.asarray(want))
+    # The general formula (centre at R (0, 0, -b) in I0's frame) agrees to float32.
+    general = Pose(pose.rotation, pose.translation)
+    np.testing.assert_allclose(np.asarray(general.camera(cam).viewmat), np.asarray(want),
+                               atol=1e-6)
+    np.testing.assert_allclose(pose.translation,
+                               np.array(pose.rotation) @ [0.0, 0.0, -back], atol=1e-12)
+
+
+def test_translated_pose_camera_centre_and_axes():
+  """A general pose's camera: centre at R0^T-mapped t from I0's centre, axes R's columns."""
+  pose = Pose.pitch(15.0).then(Pose.roll(-20.0)).translated((0.3, -0.1, -0.5))
+  r, t = np.array(pose.rotation), np.array(pose.translation)
+  np.testing.assert_allclose(t, r @ [0.3, -0.1, -0.5], atol=1e-12)
+  for seed in (None, 7):
+    cam, rot0, centre0 = _cam0(seed)
+    c, axes = _centre_and_axes(pose.camera(cam))
+    # I0's camera-to-world is (rot0^T, centre0): a point t of I0's frame is at centre0 + rot0^T t.
+    np.testing.assert_allclose(c, centre0 + rot0.T @ t, atol=1e-5)
+    np.testing.assert_allclose(axes, (rot0.T @ r).T, atol=1e-6)
+
+
+def test_is_pure_rotation_and_accessors():
+  assert Pose.yaw(10.0).is_pure_rotation and Pose.pitch(5.0).is_pure_rotation
+  assert not Pose.yaw(10.0).backward(0.2).is_pure_rotation
+  assert not Pose.roll(3.0).translated((0.0, 0.01, 0.0)).is_pure_rotation
+  assert Pose.yaw(10.0).yaw_deg == 10.0 and Pose.yaw(10.0).backward_m == 0.0
+  assert Pose.yaw(10.0).backward(0.2).backward_m == 0.2
+  assert Pose.pitch(5.0).yaw_deg is None and Pose.pitch(5.0).backward_m == 0.0
+  # A second move backward leaves the published parametrisation.
+  twice = Pose.yaw(10.0).backward(0.2).backward(0.1)
+  assert twice.published is None
+  np.testing.assert_allclose(twice.translation, Pose.yaw(10.0).backward(0.3).translation,
+                             atol=1e-12)
+
+
+def test_general_keys_are_readable_unique_and_sorted_after_published_poses():
+  poses = [Pose.pitch(10.0), Pose.roll(-5.0), Pose.yaw(10.0).then(Pose.pitch(5.0)),
+           Pose.pitch(10.0).translated((0.1, 0.0, -0.2)), Pose.yaw(-10.0),
+           Pose.yaw(0.0).backward(0.2)]
+  assert [p.key for p in poses[:4]] == [  # the last centre: Rx(10) (0.1, 0, -0.2)
+      "ypr+0+10+0", "ypr+0+0-5", "ypr+10+5+0", "ypr+0+10+0_xyz+0.1+0.0347-0.197"]
+  assert all(p.file_tag == p.key for p in poses[:4])
+  out = schedule.evaluation_poses(poses)
+  assert out[:3] == [Pose.yaw(-10.0), Pose.yaw(0.0), Pose.yaw(0.0).backward(0.2)]
+  assert [p.key for p in out[3:]] == sorted(p.key for p in poses[:4])
+  assert out == sorted(out)
+  with pytest.raises(UserError, match="share the key"):
+    schedule.evaluation_poses([Pose.pitch(10.0), Pose.pitch(10.00001)])
+
+
+def test_check_poses():
+  poses = [Pose.yaw(10.0), Pose.pitch(5.0)]
+  assert schedule.check_poses(tuple(poses)) == poses
+  for bad, match in (([], "non-empty"), ([10.0], "non-empty list of schedule.Pose"),
+                     ([Pose.pitch(5.0), Pose.pitch(5.0)], "repeat")):
+    with pytest.raises(UserError, match=match):
+      schedule.check_poses(bad)

@@ -39,7 +39,7 @@ def test_each_stage_on_one_pose():
   assert gs.num_valid(state.scene) == gs.num_valid(scene0) and len(state.frames) == 1
   assert state.scene.capacity >= 2 * scene0.capacity
 
-  cam = Pose(20.0).camera(view.camera)
+  cam = Pose.yaw(20.0).camera(view.camera)
   obs = stages.observe(c, renderer, state.scene, cam, view, depth0)
   h, w = 36, 64
   assert obs.rgb.shape == (h, w, 3) and obs.hole.shape == (h, w) and obs.hole.dtype == bool
@@ -172,7 +172,7 @@ def test_renderer_plans_only_when_a_render_overflows(monkeypatch):
                       lambda self, *a, **k: planned.append(1) or real(self, *a, **k))
   cam = view.camera
   first = renderer(small, cam)
-  renderer(small, Pose(10.0).camera(cam))
+  renderer(small, Pose.yaw(10.0).camera(cam))
   assert len(planned) == 1 and int(first.overflow) == 0  # the second reused the capacity
   full = renderer(scene, cam)  # overflows the small scene's capacity: planned, rendered again
   assert len(planned) == 2 and int(full.overflow) == 0

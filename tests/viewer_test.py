@@ -132,6 +132,21 @@ def test_load_run_reads_frames_and_names_problems(run_dir, tmp_path):
     run_lib.load_run(str(broken))
 
 
+def test_load_run_reads_a_pose_that_is_not_a_yaw(run_dir, tmp_path):
+  """A general pose's frame (schedule.Pose.pitch: yaw_deg null) loads, is labelled a
+  pose, and stays out of the yaw slider's range."""
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  data["frames"][2].update(tag="ypr+0+8+0", yaw_deg=None)
+  other = tmp_path / "general"
+  shutil.copytree(run_dir, other)
+  (other / "cameras.json").write_text(json.dumps(data))
+  run = run_lib.load_run(str(other))
+  assert run.frames[2].yaw_deg is None
+  assert run.frames[2].label == "step 2: pose ypr+0+8+0"
+  assert run.frames[1].label == "step 1: yaw +10"
+  assert run.yaw_range == (0.0, 10.0)
+
+
 # -- the viser scene (a live server, no browser) ------------------------------------------
 
 

@@ -10,7 +10,8 @@
   scenes/00_input.npz  R0;  scenes/{i:02d}_{tag}.npz  the scene after step i (compacted)
   scene.ply            the final scene, standard 3DGS PLY;  scene.npz  the same pytree
   cameras.json         width, height, K, caption and every frame (I0 and each pose):
-                       tag, yaw_deg, backward_m, world-to-camera viewmat, its images, scene
+                       tag, yaw_deg (null unless a published yaw pose), backward_m,
+                       world-to-camera viewmat, its images, scene
   views/{tag}.png      the final scene at every evaluation pose
   contact_sheet.png    those views side by side, labelled (ground truth below, if any)
   turntable.mp4/.gif   a yaw sweep over the schedule's range
@@ -82,7 +83,7 @@ def write_step(stage, cameras: dict, index: int, pose, cam, obs, completed, scen
   io_lib.save_png(stage.file(files["inpainted"]), completed.image)
   save_scene(stage.file(files["scene"]), scene)
   cameras["frames"].append({"index": index, "tag": pose.file_tag,
-                            "yaw_deg": float(pose.yaw_deg),
+                            "yaw_deg": None if pose.yaw_deg is None else float(pose.yaw_deg),
                             "backward_m": float(pose.backward_m), **_camera_entry(cam),
                             **files})
 
@@ -103,7 +104,8 @@ def contact_sheet(poses, renders: dict, ground_truth: dict) -> np.ndarray:
   (black where a pose has none); float32 [h, w, 3]."""
   order = schedule_lib.evaluation_poses(poses)  # the visited poses only, by yaw
   width = renders[order[0]].shape[1]
-  rows = [_label_row([f"yaw {p.key}" for p in order], width),
+  labels = [p.key if p.yaw_deg is None else f"yaw {p.key}" for p in order]
+  rows = [_label_row(labels, width),
           np.concatenate([renders[p] for p in order], 1)]
   if ground_truth:
     rows += [_label_row(["ground truth"] * len(order), width),
@@ -123,7 +125,7 @@ def _pose_metrics(config, out, truth, seen) -> dict:
 
 
 def _turntable(stage, config, poses, renderer, scene, cam0, log) -> None:
-  yaws = [p.yaw_deg for p in poses] + [0.0]
+  yaws = [p.yaw_deg for p in poses if p.yaw_deg is not None] + [0.0]
   lo, hi = min(yaws), max(yaws)
   # There and back: the way back shows the same renders in reverse.
   frames = [renderer(scene, camera_lib.rotate_yaw(cam0, a)).rgb

@@ -94,8 +94,10 @@ def run(config, workdir: str, *, overwrite: bool = False) -> dict:
 
 
 def complete(config, workdir: str, *, renderer: Renderer | None = None,
-             overwrite: bool = False) -> Completion:
+             overwrite: bool = False, poses=None) -> Completion:
   """Runs the whole job, writes the workdir, returns a `Completion`.
+
+  `poses`: the `schedule.Pose`s to visit, in order, instead of `config.schedule`'s.
 
   `renderer`: a `Renderer` of the same render settings to reuse (its compiled
   functions carry over between runs, e.g. the scenes of an evaluation). `overwrite`: a
@@ -103,13 +105,14 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None,
   refused (`fd_jax.data.io.StagedWorkdir`).
   """
   validate_config(config)
-  poses = schedule_lib.poses_from_config(config.schedule)
+  poses = (schedule_lib.poses_from_config(config.schedule) if poses is None
+           else schedule_lib.check_poses(poses))
   eval_poses = schedule_lib.evaluation_poses(poses,
                                              backward_m=float(config.output.eval_backward))
   t = time.perf_counter()
   view = inputs.load_input(config.input, eval_poses)
-  if view.depth is None and config.depth.input_backend == "auto" and any(
-      p.backward_m for p in eval_poses):
+  if view.depth is None and config.depth.input_backend == "auto" and not all(
+      p.is_pure_rotation for p in eval_poses):
     raise UserError("no depth for the input image, and a pose translates the camera (where "
                     "depth matters): pass --config.input.depth=FILE, "
                     "--config.depth.input_backend=constant, or =model with a learned "
@@ -160,7 +163,7 @@ def _hole_bound(config, cam0, poses, initial_observed) -> list[int]:
     cam = pose.camera(cam0)
     hole = np.asarray(masking.dilate(~initial_observed[pose], pixels=d - 1))
     count = int(hole.sum())
-    if not pose.backward_m:
+    if pose.is_pure_rotation:
       unseen = reproject.unseen_by(seen, cam)
       grown = masking.dilate(unseen, pixels=int(config.mask.dilate_px) + 2 + d - 1)
       count = min(count, int(1.25 * np.asarray(grown).sum()))

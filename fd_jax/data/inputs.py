@@ -231,7 +231,7 @@ def _dataset_input(cfg, poses) -> InputView:
   truth = {}
   has_gt = os.path.isdir(os.path.join(root, "gt"))
   for pose in poses:
-    if pose.backward_m:
+    if pose.yaw_deg is None or not pose.is_pure_rotation:  # the layout's views are yaws
       continue
     if pose.yaw_deg == 0.0:
       truth[pose] = image_p

@@ -2,7 +2,8 @@
 
   config.json   the run's config (render.background is the viewer's background)
   cameras.json  {"width": W, "height": H, "K": [[3x3]] (px), "caption": str,
-                 "frames": [{"index": i, "tag": "+10", "yaw_deg", "backward_m",
+                 "frames": [{"index": i, "tag": "+10", "yaw_deg" (null: not a yaw pose),
+                             "backward_m",
                              "viewmat": [[4x4]] world-to-camera (OpenCV axes),
                              "image" (frame 0: input.png) or "render", "mask",
                              "inpainted" (steps/{i:02d}_{tag}_*.png; mask white = hole),
@@ -34,7 +35,7 @@ class Frame:
 
   index: int
   tag: str
-  yaw_deg: float
+  yaw_deg: float | None  # None: a pose that is not a published yaw (schedule.Pose)
   backward_m: float
   viewmat: np.ndarray  # [4, 4] world-to-camera
   images: dict  # kind (IMAGE_KINDS) -> absolute path of an existing PNG
@@ -42,7 +43,9 @@ class Frame:
 
   @property
   def label(self) -> str:
-    return "input (I0)" if self.index == 0 else f"step {self.index}: yaw {self.tag}"
+    if self.index == 0:
+      return "input (I0)"
+    return f"step {self.index}: {'pose' if self.yaw_deg is None else 'yaw'} {self.tag}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +69,7 @@ class Run:
   @property
   def yaw_range(self) -> tuple[float, float]:
     """(min, max) yaw in degrees over every frame (0 included: the input)."""
-    yaws = [f.yaw_deg for f in self.frames] + [0.0]
+    yaws = [f.yaw_deg for f in self.frames if f.yaw_deg is not None] + [0.0]
     return min(yaws), max(yaws)
 
 
@@ -110,7 +113,8 @@ def load_run(workdir: str) -> Run:
       images = {kind: existing(fr[kind], f"{where}.{kind}") for kind in IMAGE_KINDS
                 if fr.get(kind)}
       scene = existing(fr["scene"], f"{where}.scene") if fr.get("scene") else None
-      frames.append(Frame(int(fr["index"]), str(fr["tag"]), float(fr["yaw_deg"]),
+      yaw = None if fr["yaw_deg"] is None else float(fr["yaw_deg"])
+      frames.append(Frame(int(fr["index"]), str(fr["tag"]), yaw,
                           float(fr.get("backward_m", 0.0)),
                           _matrix(fr["viewmat"], (4, 4), f"{where}.viewmat"), images, scene))
     except UserError:
