@@ -4,7 +4,7 @@ r"""Evaluation on a folder in the Replica-20 layout (the paper's protocol, Table
       --config.data.root=/data/replica20 --workdir runs/eval_replica20
   # methods and variants (see `variants` below and the README):
   python experiments/evaluate.py --config configs/eval_replica20.py --workdir W \
-      --config.data.root=DIR --config.methods=flashdreamer,flash3d_only,step5
+      --config.data.root=DIR --config.methods=flashdreamer,r0_only,step5
   # one of 4 shards (an array job); then experiments/merge_results.py:
   python experiments/evaluate.py ... --config.eval.shard_index=2 --config.eval.num_shards=4
 Every pipeline field is under `pipeline`, e.g. --config.pipeline.inpaint.backend=opencv_ns.
@@ -17,7 +17,7 @@ from configs import default
 
 
 def method(kind: str, **pipeline) -> ml_collections.ConfigDict:
-  """An evaluation method: a `kind` (pipeline, flash3d_only, warp_inpaint_2d,
+  """An evaluation method: a `kind` (pipeline, r0_only, warp_inpaint_2d,
   warp_homography) and overrides of the `pipeline` config as nested dicts, e.g.
   `method("pipeline", depth=dict(align=False))`."""
   return ml_collections.ConfigDict({"kind": kind, "pipeline": pipeline})
@@ -40,15 +40,16 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.data.synthetic_supersample = 3
 
   # Methods to run: comma-separated names of `variants`.
-  c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d"
+  c.methods = "flashdreamer,r0_only,warp_inpaint_2d"
   # name -> method(kind, **overrides of `pipeline` below). Kinds: pipeline (the full loop),
-  # flash3d_only (R0 rendered, holes left), warp_inpaint_2d (R0 rendered at each angle,
+  # r0_only (R0 of the configured predictor rendered, holes left; `flash3d_only` is its
+  # deprecated old name), warp_inpaint_2d (R0 rendered at each angle,
   # holes inpainted), warp_homography (I0 at its own resolution warped exactly by the
   # rotation's homography K R K^-1, holes inpainted by the same inpainter and prompt).
   c.variants = ml_collections.ConfigDict()
   v = c.variants
   v.flashdreamer = method("pipeline")
-  v.flash3d_only = method("flash3d_only")
+  v.r0_only = method("r0_only")
   v.warp_inpaint_2d = method("warp_inpaint_2d")
   v.warp_homography = method("warp_homography")
   v.step5 = method("pipeline", schedule=dict(preset="outward5"))  # 5 degree increments

@@ -17,7 +17,7 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   """The synthetic-suite evaluation with `variants` (names of VARIANTS) applied."""
   c = eval_replica20.get_config()
   c.data.synthetic = True
-  c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d,no_optimise,const_depth,const_depth_no_align"
+  c.methods = "flashdreamer,r0_only,warp_inpaint_2d,no_optimise,const_depth,const_depth_no_align"
   return configs.apply_variants(c, variants, VARIANTS)
 
 
@@ -27,7 +27,7 @@ def smoke(c: ml_collections.ConfigDict) -> None:
   c.data.synthetic_count = 3
   c.data.synthetic_width, c.data.synthetic_height = 300, 170
   c.data.synthetic_supersample = 2
-  c.methods = "flashdreamer,flash3d_only,warp_inpaint_2d"
+  c.methods = "flashdreamer,r0_only,warp_inpaint_2d"
 
 
 VARIANTS = {"smoke": smoke, "paper": eval_replica20.paper}

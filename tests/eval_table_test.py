@@ -113,3 +113,24 @@ def test_scenes_json_names_the_scenes_no_method_has_yet(tmp_path):
   with pytest.raises(UserError, match="method a has no record for scene\\(s\\) 4"):
     eval_table.assemble(w, ["a", "b"], ANGLES)
   assert eval_table.assemble(w, ["a", "b"], ANGLES, allow_partial=True)["a"]["-10"]["n"] == 3
+
+
+def test_rows_carry_the_records_labels(tmp_path):
+  """A method whose records have a label (r0_only: which predictor made R0) is named by
+  it beside the method in the markdown, the plot's legend and the report; records
+  without one (older runs) keep the bare name."""
+  w = str(tmp_path)
+  for s, base in (("1", 20.0), ("2", 22.0)):
+    _write(w, "r0_only", s, base)
+    path = evaluation.record_path(w, "r0_only", s)
+    rec = json.loads(open(path, encoding="utf-8").read())
+    io_lib.save_json(path, {**rec, "kind": "r0_only", "label": "R0 only (geometric)"})
+    _write(w, "b", s, base + 1)
+  t = eval_table.assemble(w, ["r0_only", "b"], ANGLES, extractor=None)
+  eval_table.write_table(w, t, extractor=None)
+  md = (tmp_path / "table.md").read_text()
+  assert "| r0_only: R0 only (geometric) | " in md and "| b | " in md
+  assert md.count("R0 only (geometric)") == 1 + 6  # the Table 1 row and one per metric
+  html = (tmp_path / "report.html").read_text()
+  assert "r0_only: R0 only (geometric)" in html
+  assert json.loads((tmp_path / "table.json").read_text()).keys() == {"r0_only", "b"}

@@ -35,10 +35,10 @@ def data(tmp_path_factory):
 def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
   w = tmp_path / "eval"
   proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}", "--config.data.scenes=7",
-              "--config.methods=flashdreamer,flash3d_only",
+              "--config.methods=flashdreamer,r0_only",
               "--config.pipeline.schedule.angles=(20,-10)", *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
-  for m in ("flashdreamer", "flash3d_only"):
+  for m in ("flashdreamer", "r0_only"):
     for a in ("-10", "+20"):
       assert Image.open(w / "results" / m / a / "7.png").size == (120, 68)
   assert (w / "runs" / "flashdreamer" / "7" / "scene.ply").is_file()
@@ -47,7 +47,7 @@ def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
   assert cell["n"] == 1 and cell["fid"] is None  # FID needs 2 scenes or more
   assert cell["clip"] is None  # no CLIP model configured
   # The full pipeline fills what R0 leaves black: better in the hole.
-  assert cell["psnr_hole"] > table["flash3d_only"]["+20"]["psnr_hole"] + 3
+  assert cell["psnr_hole"] > table["r0_only"]["+20"]["psnr_hole"] + 3
   record = json.loads((w / "records" / "flashdreamer" / "7.json").read_text())
   assert record["kind"] == "pipeline" and record["timing_s"] > 0
   md = (w / "table.md").read_text()
@@ -57,7 +57,7 @@ def test_full_pipeline_method_writes_results_records_and_table(data, tmp_path):
 
 @pytest.mark.slow
 def test_shards_merge_to_the_single_run_table(data, tmp_path):
-  methods = "--config.methods=flash3d_only,warp_inpaint_2d"
+  methods = "--config.methods=r0_only,warp_inpaint_2d"
   single, sharded = tmp_path / "single", tmp_path / "sharded"
   proc = _run(EVALUATE, f"--workdir={single}", f"--config.data.root={data}", methods, *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
@@ -71,7 +71,7 @@ def test_shards_merge_to_the_single_run_table(data, tmp_path):
       proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
       assert proc.returncode == 2 and "has no record for scene(s) 8" in proc.stderr
       assert "Traceback" not in proc.stderr
-  assert sorted(os.listdir(sharded / "records" / "flash3d_only")) == ["7.json", "8.json", "9.json"]
+  assert sorted(os.listdir(sharded / "records" / "r0_only")) == ["7.json", "8.json", "9.json"]
   proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
   a = json.loads((single / "table.json").read_text())

@@ -25,13 +25,44 @@ def test_method_kinds_and_overrides():
   assert sorted(m.overrides) == [("caption.prompt", "a big room"), ("depth.align", False),
                                  ("schedule.angles", (10, -10)), ("schedule.preset", "outward5")]
   assert evaluation.method_from_config(
-      "b", eval_replica20.method("flash3d_only")) == evaluation.Method("b", "flash3d_only")
+      "b", eval_replica20.method("r0_only")) == evaluation.Method("b", "r0_only")
   with pytest.raises(UserError, match="unknown kind 'nerf'"):
     evaluation.method_from_config("n", eval_replica20.method("nerf"))
   with pytest.raises(UserError, match="config dict with a 'kind'"):
     evaluation.method_from_config("n", "pipeline: depth.align")
   with pytest.raises(UserError, match="unknown entries"):
     evaluation.method_from_config("n", {"kind": "pipeline", "depth": {"align": False}})
+
+
+def test_flash3d_only_is_a_deprecated_alias_of_r0_only():
+  """The old kind and the old method name still work, each with a one-line warning that
+  names the new name."""
+  with pytest.warns(FutureWarning, match="'flash3d_only' is deprecated; use 'r0_only'") as w:
+    m = evaluation.method_from_config("old", eval_replica20.method("flash3d_only"))
+  assert m == evaluation.Method("old", "r0_only")
+  assert len(w) == 1 and "\n" not in str(w[0].message)
+  c = _eval_config()
+  with c.unlocked():
+    c.methods = "flashdreamer,flash3d_only"
+  with pytest.warns(FutureWarning, match="method 'flash3d_only' is deprecated; use 'r0_only'"):
+    methods = evaluation.methods_from_config(c)
+  assert [(m.name, m.kind) for m in methods] == [("flashdreamer", "pipeline"),
+                                                 ("r0_only", "r0_only")]
+  with c.unlocked():
+    c.methods = "r0_only,flash3d_only"
+  with pytest.warns(FutureWarning), pytest.raises(UserError, match="lists r0_only twice"):
+    evaluation.methods_from_config(c)
+  assert "flash3d_only" not in c.variants and "r0_only" in c.variants
+
+
+def test_r0_only_label_names_the_predictor():
+  c = _eval_config()
+  m = evaluation.method_from_config("r0_only", c.variants["r0_only"])
+  assert evaluation.method_label(m, c.pipeline) == "R0 only (geometric)"
+  flash = evaluation.apply_overrides(c.pipeline, [("predictor.backend", "flash3d")])
+  assert evaluation.method_label(m, flash) == "R0 only (flash3d)"
+  p = evaluation.Method("flashdreamer", "pipeline")
+  assert evaluation.method_label(p, c.pipeline) == "flashdreamer"
 
 
 def test_variants_combine_left_to_right():
@@ -182,8 +213,8 @@ def test_check_dataset_captions(tmp_path):
 
 
 def test_baselines_on_a_tiny_scene(tmp_path):
-  # flash3d_only and warp_inpaint_2d end to end on one small synthetic scene: images at
-  # the ground-truth size, the hole black for flash3d_only and filled by the 2-D baseline.
+  # r0_only and warp_inpaint_2d end to end on one small synthetic scene: images at
+  # the ground-truth size, the hole black for r0_only and filled by the 2-D baseline.
   data = tmp_path / "data"
   replica.write_synthetic_suite(str(data), [5], width=120, height=68, supersample=1)
   c = _eval_config("smoke")
@@ -192,17 +223,17 @@ def test_baselines_on_a_tiny_scene(tmp_path):
   ev = evaluation.SceneEvaluator(str(data), str(tmp_path / "w"), [-30.0, 20.0],
                                  log=lambda m: None)
   recs = {}
-  for name in ("flash3d_only", "warp_inpaint_2d", "warp_homography"):
+  for name in ("r0_only", "warp_inpaint_2d", "warp_homography"):
     m = evaluation.method_from_config(name, eval_replica20.method(name))
     recs[name] = ev.run(c.pipeline, m, "5", seed=0)
     for a in (-30.0, 20.0):
       path = evaluation.result_path(str(tmp_path / "w"), name, a, "5")
       assert Image.open(path).size == (120, 68)
-  only = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "flash3d_only",
+  only = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "r0_only",
                                                       -30.0, "5")))
   warp = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "warp_inpaint_2d",
                                                       -30.0, "5")))
-  hole_frac = recs["flash3d_only"]["angles"]["-30"]["hole_fraction"]
+  hole_frac = recs["r0_only"]["angles"]["-30"]["hole_fraction"]
   assert 0.15 < hole_frac < 0.6  # the left part of a -30 degree view is unseen
   assert (only.max(-1) == 0).mean() > 0.5 * hole_frac  # left black
   assert (warp.max(-1) == 0).mean() < 0.01  # filled
@@ -210,17 +241,19 @@ def test_baselines_on_a_tiny_scene(tmp_path):
     r = recs[name]["angles"]["-30"]
     assert np.isfinite(r["psnr"]) and -1 <= r["ssim"] <= 1 and r["clip"] is None
   assert (recs["warp_inpaint_2d"]["angles"]["-30"]["psnr_hole"]
-          > recs["flash3d_only"]["angles"]["-30"]["psnr_hole"] + 3)
+          > recs["r0_only"]["angles"]["-30"]["psnr_hole"] + 3)
   # The exact warp of I0 at the ground truth's resolution beats splatting a 64x36 copy
   # (by 0.4 dB at -30 with the two-layer R0, 0.5+ with the old one-layer R0).
   for a in ("-30", "+20"):
     assert recs["warp_homography"]["angles"][a]["psnr"] > recs["warp_inpaint_2d"]["angles"][a][
         "psnr"] + 0.2
-  assert recs["flash3d_only"]["caption"] == json.loads(
+  assert recs["r0_only"]["label"] == "R0 only (geometric)"  # which predictor made R0
+  assert recs["warp_inpaint_2d"]["label"] == "warp_inpaint_2d"
+  assert recs["r0_only"]["caption"] == json.loads(
       (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
   # A record makes a re-run skip the work.
-  mtime = os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only", "5"))
-  ev.run(c.pipeline, evaluation.method_from_config("flash3d_only", eval_replica20.method("flash3d_only")),
+  mtime = os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "r0_only", "5"))
+  ev.run(c.pipeline, evaluation.method_from_config("r0_only", eval_replica20.method("r0_only")),
          "5", seed=0)
-  assert os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "flash3d_only",
+  assert os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "r0_only",
                                                  "5")) == mtime

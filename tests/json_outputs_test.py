@@ -65,7 +65,7 @@ def test_smoke_evaluation_writes_strict_json(tmp_path):
   proc = subprocess.run(
       [sys.executable, os.path.join(ROOT, "experiments", "evaluate.py"),
        "--config=configs/eval_replica20.py:smoke", f"--workdir={w}",
-       f"--config.data.root={data}", "--config.methods=flashdreamer,flash3d_only",
+       f"--config.data.root={data}", "--config.methods=flashdreamer,r0_only",
        "--config.pipeline.input.width=64", "--config.pipeline.input.height=36",
        "--config.eval.angles=(-10,20)", "--config.pipeline.schedule.angles=(20,-10)",
        "--config.metrics.fid_extractor="],

@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 import os
 
-__all__ = ["METRICS", "LOWER_IS_BETTER", "fmt", "load_records"]
+__all__ = ["METRICS", "LOWER_IS_BETTER", "fmt", "load_records", "method_labels",
+           "row_name"]
 
 METRICS = ("fid", "kid", "clip", "psnr", "ssim", "psnr_hole")
 LOWER_IS_BETTER = {"fid", "kid"}
@@ -32,3 +33,19 @@ def load_records(workdir: str, methods) -> dict:
 def fmt(metric: str, value) -> str:
   """A metric's value as the tables print it ('n/a' for None)."""
   return "n/a" if value is None else _FORMAT[metric].format(value)
+
+
+def method_labels(records: dict) -> dict:
+  """{method: the `label` its records carry (the runner's `method_label`, e.g. "R0 only
+  (geometric)"), else the method's name} of `load_records`' output."""
+  out = {}
+  for m, recs in records.items():
+    labels = [r["label"] for r in recs.values() if r.get("label")]
+    out[m] = labels[0] if labels else m
+  return out
+
+
+def row_name(method: str, labels: dict | None) -> str:
+  """A table row's name: the method, and its label when that says more."""
+  label = (labels or {}).get(method, method)
+  return method if label == method else f"{method}: {label}"

@@ -61,7 +61,7 @@ def _data_uri(path: str, width: int | None) -> str | None:
   return f"data:{mime};base64,{base64.b64encode(buf.getvalue()).decode('ascii')}"
 
 
-def _metric_tables(table: dict) -> list[str]:
+def _metric_tables(table: dict, labels: dict) -> list[str]:
   methods = list(table)
   angles = list(next(iter(table.values())))
   out = []
@@ -84,7 +84,8 @@ def _metric_tables(table: dict) -> list[str]:
         if v is not None and len(methods) > 1 and v == best.get(a):
           text = f"<b>{text}</b>"
         cells.append(f"<td>{text}<span class=\"n\">n={int(cell['n'])}</span></td>")
-      rows.append(f"<tr><td>{html.escape(m)}</td>{''.join(cells)}</tr>")
+      rows.append(f"<tr><td>{html.escape(records_lib.row_name(m, labels))}</td>"
+                  f"{''.join(cells)}</tr>")
     rows.append("</table></div>")
     out += rows
   return ["<div class=\"metrics\">"] + out + ["</div>"]
@@ -99,7 +100,7 @@ def _figure(uri, link, alt, caption):
   return f"<td>{img}{caption}</td>"
 
 
-def _scene_grids(workdir, table, records, thumb_width) -> list[str]:
+def _scene_grids(workdir, table, records, labels, thumb_width) -> list[str]:
   methods = list(table)
   angles = list(next(iter(table.values())))
   scenes = sorted(set().union(*[set(r) for r in records.values()]), key=lambda s: (len(s), s))
@@ -121,7 +122,7 @@ def _scene_grids(workdir, table, records, thumb_width) -> list[str]:
       row.append(_figure(uri, link, f"ground truth {s} {a}", "&nbsp;"))
     out.append("".join(row) + "</tr>")
     for m in methods:
-      row = [f"<tr><td>{html.escape(m)}</td>"]
+      row = [f"<tr><td>{html.escape(records_lib.row_name(m, labels))}</td>"]
       for a in angles:
         p = layout.result_path(workdir, m, float(a), s)
         uri = _data_uri(p, thumb_width) if os.path.isfile(p) else None
@@ -140,24 +141,26 @@ def to_html(workdir: str, table: dict, *, extractor: str | None = "inception_fid
   """The report page of `table` (from `fd_jax.evaluation.table.assemble`) over `workdir`."""
   methods = list(table)
   records = records_lib.load_records(workdir, methods)
+  labels = records_lib.method_labels(records)
+  names = ", ".join(records_lib.row_name(m, labels) for m in methods)
   angles = list(next(iter(table.values())))
   ns = sorted({table[m][a]["n"] for m in methods for a in angles})
   parts = ["<!DOCTYPE html>", "<html><head><meta charset=\"utf-8\">",
            "<title>fd_jax evaluation report</title>", f"<style>{_STYLE}</style>",
            "</head><body>", "<h1>Evaluation report</h1>",
-           f"<p>Methods: {html.escape(', '.join(methods))}. Scenes per cell: n = "
+           f"<p>Methods: {html.escape(names)}. Scenes per cell: n = "
            f"{', '.join(str(n) for n in ns)}. FID/KID features: "
            f"{html.escape(extractor or 'none')}. With n of a few tens FID is biased upward; "
            "compare rows of the same n, and read KID beside it.</p>",
            "<h2>Per-angle tables</h2>"]
-  parts += _metric_tables(table)
+  parts += _metric_tables(table, labels)
   plot = os.path.join(workdir, "plot.png")
   if os.path.isfile(plot):
     parts += ["<h2>Plot</h2>",
               f"<p><img id=\"plot\" src=\"{_data_uri(plot, None)}\" alt=\"metrics against "
               "angle\"></p>"]
   parts.append("<h2>Images</h2>")
-  parts += _scene_grids(workdir, table, records, thumb_width)
+  parts += _scene_grids(workdir, table, records, labels, thumb_width)
   parts.append("</body></html>")
   return "\n".join(parts) + "\n"
 

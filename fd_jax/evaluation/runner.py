@@ -16,7 +16,11 @@ record means the (method, scene) is complete and a re-run skips it):
 Method kinds (`Method.kind`):
   pipeline         the full FlashDreamer loop (fd_jax.completion.pipeline) with the method's config
                    overrides; the final scene is rendered at each angle.
-  flash3d_only     the input-only scene R0 rendered at each angle; holes stay black.
+  r0_only          the input-only scene R0 (made by the configured predictor:
+                   `predictor.backend`, geometric by default) rendered at each angle;
+                   holes stay black. Its record's label says which predictor made R0
+                   ("R0 only (geometric)"). `flash3d_only`, its old name, is a
+                   deprecated alias (kind and method name) that warns.
   warp_inpaint_2d  no 3D merge: R0's render at each angle with its hole inpainted
                    directly (the pipeline's inpainter and prompt), angle by angle.
 The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
@@ -30,6 +34,7 @@ import dataclasses
 import json
 import os
 import time
+import warnings
 
 import jax
 import ml_collections
@@ -47,11 +52,20 @@ from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["KINDS", "Method", "method_from_config", "methods_from_config", "apply_overrides",
-           "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
+__all__ = ["KINDS", "DEPRECATED", "Method", "method_label", "method_from_config",
+           "methods_from_config", "apply_overrides", "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
            "record_path", "result_path", "feature_path"]
 
-KINDS = ("pipeline", "flash3d_only", "warp_inpaint_2d", "warp_homography")
+KINDS = ("pipeline", "r0_only", "warp_inpaint_2d", "warp_homography")
+# Old names (of a kind and of the configs' method) -> the new ones; they warn.
+DEPRECATED = {"flash3d_only": "r0_only"}
+
+
+def _renamed(old: str, what: str) -> str:
+  new = DEPRECATED[old]
+  warnings.warn(f"evaluation {what} {old!r} is deprecated; use {new!r}", FutureWarning,
+                stacklevel=3)
+  return new
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +75,14 @@ class Method:
   name: str
   kind: str
   overrides: tuple[tuple[str, object], ...] = ()
+
+
+def method_label(method: Method, pipeline_config) -> str:
+  """What the tables call a method: its name, or for `r0_only` which predictor made R0
+  ("R0 only (geometric)", "R0 only (flash3d)")."""
+  if method.kind == "r0_only":
+    return f"R0 only ({pipeline_config.predictor.backend})"
+  return method.name
 
 
 def _flatten(tree, prefix: str = "") -> list[tuple[str, object]]:
@@ -81,6 +103,8 @@ def method_from_config(name: str, spec) -> Method:
     raise UserError(f"method {name!r} must be a config dict with a 'kind' (see "
                     "configs/eval_replica20.py `method`), got {spec!r}")
   kind = str(spec["kind"])
+  if kind in DEPRECATED:
+    kind = _renamed(kind, "method kind")
   if kind not in KINDS:
     raise UserError(f"method {name!r}: unknown kind {kind!r}; use one of {', '.join(KINDS)}")
   unknown = sorted(set(spec) - {"kind", "pipeline"})
@@ -95,11 +119,15 @@ def methods_from_config(config) -> list[Method]:
   names = [n.strip() for n in str(config.methods).split(",") if n.strip()]
   if not names:
     raise UserError("config.methods is empty; list methods, e.g. "
-                    "--config.methods=flashdreamer,flash3d_only")
+                    "--config.methods=flashdreamer,r0_only")
   if len(set(names)) != len(names):
     raise UserError(f"config.methods lists a method twice: {config.methods}")
   out = []
   for n in names:
+    if n in DEPRECATED and n not in config.variants:
+      n = _renamed(n, "method")
+      if n in names:
+        raise UserError(f"config.methods lists {n} twice (once as its old name)")
     if n not in config.variants:
       raise UserError(f"unknown method {n!r}; the config defines {', '.join(config.variants)}")
     m = method_from_config(n, config.variants[n])
@@ -296,7 +324,7 @@ class SceneEvaluator:
                                                      threshold=cfg.mask.alpha_threshold)))
       if method.kind == "pipeline":
         image = renderer(final, cam).rgb
-      elif method.kind == "flash3d_only":
+      elif method.kind == "r0_only":
         image = out0.rgb
       elif method.kind == "warp_homography":
         warped, seen = reproject.warp_rotation(native, cam_native, cam)
@@ -316,6 +344,7 @@ class SceneEvaluator:
     record = self._score(scene, images, holes, caption)
     record["caption"] = caption
     record["kind"] = method.kind
+    record["label"] = method_label(method, cfg)
     if final is not None:
       record["pipeline_timing_s"] = done.metrics["timing_s"]
     for a, image in zip(self.angles, images):

@@ -25,7 +25,8 @@ from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout
 from fd_jax.evaluation import report
-from fd_jax.evaluation.records import LOWER_IS_BETTER, METRICS, fmt, load_records
+from fd_jax.evaluation.records import (LOWER_IS_BETTER, METRICS, fmt, load_records,
+                                       method_labels, row_name)
 
 __all__ = ["METRICS", "load_records", "expected_scenes", "assemble", "write_table", "to_markdown", "plot"]
 
@@ -98,9 +99,11 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
   return table
 
 
-def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
+def to_markdown(table: dict, *, extractor: str | None = "inception_fid",
+                labels: dict | None = None) -> str:
   """The paper's Table 1 layout (methods as rows, angles as column groups) + one table
-  per metric (methods x angles, the best value of each column in bold)."""
+  per metric (methods x angles, the best value of each column in bold). `labels`
+  ({method: label}, `records.method_labels`) name the rows beside the methods."""
   methods = list(table)
   angles = list(next(iter(table.values())))
   n = {table[m][a]["n"] for m in methods for a in angles}
@@ -113,7 +116,7 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
   lines.append("| --- |" + " ---: |" * (len(head) - 1))
   for m in methods:
     cells = [fmt(name, table[m][a][name]) for a in angles for name in METRICS]
-    lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
   for name in METRICS:
     better = "lower" if name in LOWER_IS_BETTER else "higher"
     lines += ["", f"**{name}** ({better} is better)", "",
@@ -130,7 +133,7 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid") -> str:
         v = table[m][a][name]
         s = fmt(name, v)
         cells.append(f"**{s}**" if v is not None and len(methods) > 1 and v == best.get(a) else s)
-      lines.append(f"| {m} | " + " | ".join(cells) + " |")
+      lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
   return "\n".join(lines) + "\n"
 
 
@@ -139,8 +142,9 @@ _COLOURS = [(0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 1
             (86, 180, 233), (0, 0, 0), (240, 228, 66)]
 
 
-def plot(table: dict, path: str) -> None:
-  """Each metric against angle (2 x 3 panels), one line per method, as a PNG."""
+def plot(table: dict, path: str, *, labels: dict | None = None) -> None:
+  """Each metric against angle (2 x 3 panels), one line per method, as a PNG (the legend
+  names the rows as `to_markdown` does)."""
   from PIL import Image, ImageDraw  # pylint: disable=g-import-not-at-top
   methods = list(table)
   angles = list(next(iter(table.values())))
@@ -184,7 +188,7 @@ def plot(table: dict, path: str) -> None:
     lx, ly = 20 + (j % 3) * pw, 2 * ph + 6 + 22 * (j // 3)
     colour = _COLOURS[j % len(_COLOURS)]
     d.line([lx, ly + 7, lx + 24, ly + 7], fill=colour, width=3)
-    d.text((lx + 30, ly), m, fill="black")
+    d.text((lx + 30, ly), row_name(m, labels), fill="black")
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
   with io_lib.atomic_write(path) as f:
     img.save(f, format="PNG")
@@ -193,7 +197,8 @@ def plot(table: dict, path: str) -> None:
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
   """table.json, table.md, plot.png and report.html in `workdir`."""
   io_lib.save_json(os.path.join(workdir, "table.json"), table)
+  labels = method_labels(load_records(workdir, list(table)))
   with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
-    f.write(to_markdown(table, extractor=extractor))
-  plot(table, os.path.join(workdir, "plot.png"))
+    f.write(to_markdown(table, extractor=extractor, labels=labels))
+  plot(table, os.path.join(workdir, "plot.png"), labels=labels)
   report.write_report(workdir, table, extractor=extractor)
