@@ -38,8 +38,8 @@ from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import rasterizer
 
 __all__ = ["Frames", "OptimiseSettings", "OPTIMIZERS", "register_optimizer",
-           "check_optimizer_name", "check_config", "make_optimiser", "make_optimise_step", "trainable",
-           "crop_size"]
+           "check_optimizer_name", "check_config", "make_optimiser", "make_optimise_step",
+           "trainable", "crop_size"]
 
 TRAINABLE = ("means", "quats", "log_scales", "opacity_logits", "sh")
 
