@@ -280,7 +280,8 @@ def test_backward_pose_camera_is_bit_identical_to_move_backward():
 
 
 def test_translated_pose_camera_centre_and_axes():
-  """A general pose's camera: centre at R0^T-mapped t from I0's centre, axes R's columns."""
+  """A general pose's camera, with I0 anywhere in the world (world-to-camera rot0, centre
+  centre0): its centre is I0's frame point t in the world, its axes R's columns there."""
   pose = Pose.pitch(15.0).then(Pose.roll(-20.0)).translated((0.3, -0.1, -0.5))
   r, t = np.array(pose.rotation), np.array(pose.translation)
   np.testing.assert_allclose(t, r @ [0.3, -0.1, -0.5], atol=1e-12)
