@@ -490,3 +490,18 @@ def test_unknown_optimizer_and_bad_config_are_user_errors():
                      (dict(ssim_weight="0.2"), "ssim_weight")):
     with pytest.raises(UserError, match=match):
       optimise.check_config(types.SimpleNamespace(**{**ok, **bad}))
+
+
+def test_the_pipeline_checks_the_loss_and_optimizer_before_any_work():
+  from configs import default  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top
+  c = default.get_config()
+  assert (c.optimise.loss, c.optimise.optimizer, c.optimise.ssim_weight) == ("l1", "adam", 0.2)
+  pipeline.validate_config(c)
+  for field, value, match in (("loss", "l3", "unknown optimise.loss 'l3'"),
+                              ("optimizer", "lion", "unknown optimise.optimizer 'lion'"),
+                              ("ssim_weight", -0.1, "ssim_weight=-0.1")):
+    bad = default.get_config()
+    bad.optimise[field] = value
+    with pytest.raises(UserError, match=match):
+      pipeline.validate_config(bad)
