@@ -54,7 +54,7 @@ def smoke_evaluation(data, tmp_path_factory):
   evaluation's outputs shares it)."""
   w = tmp_path_factory.mktemp("smoke_eval") / "eval"
   proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}",
-              "--config.data.scenes=7,8", "--config.methods=flashdreamer,flash3d_only",
+              "--config.data.scenes=7,8", "--config.methods=flashdreamer,r0_only",
               "--config.pipeline.schedule.angles=(20,-10)", *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
   return w
@@ -63,7 +63,7 @@ def smoke_evaluation(data, tmp_path_factory):
 @pytest.mark.slow
 def test_full_pipeline_method_writes_results_records_and_table(smoke_evaluation):
   w = smoke_evaluation
-  for m in ("flashdreamer", "flash3d_only"):
+  for m in ("flashdreamer", "r0_only"):
     for a in ("-10", "+20"):
       for s in ("7", "8"):
         assert Image.open(w / "results" / m / a / f"{s}.png").size == (120, 68)
@@ -77,7 +77,7 @@ def test_full_pipeline_method_writes_results_records_and_table(smoke_evaluation)
     assert cell["fid"] is None and cell["kid"] is None
   assert cell["clip"] is None  # no CLIP model configured
   # The full pipeline fills what R0 leaves black: better in the hole.
-  assert cell["psnr_hole"] > table["flash3d_only"]["+20"]["psnr_hole"] + 3
+  assert cell["psnr_hole"] > table["r0_only"]["+20"]["psnr_hole"] + 3
   record = json.loads((w / "records" / "flashdreamer" / "7.json").read_text())
   assert record["kind"] == "pipeline" and record["timing_s"] > 0
   md = (w / "table.md").read_text()
@@ -95,7 +95,7 @@ def test_smoke_evaluation_writes_strict_json(smoke_evaluation):
 
 @pytest.mark.slow
 def test_shards_merge_to_the_single_run_table(data, tmp_path):
-  methods = "--config.methods=flash3d_only,warp_inpaint_2d"
+  methods = "--config.methods=r0_only,warp_inpaint_2d"
   single, sharded = tmp_path / "single", tmp_path / "sharded"
   proc = _run(EVALUATE, f"--workdir={single}", f"--config.data.root={data}", methods, *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
@@ -109,7 +109,7 @@ def test_shards_merge_to_the_single_run_table(data, tmp_path):
       proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
       assert proc.returncode == 2 and "has no record for scene(s) 8" in proc.stderr
       assert "Traceback" not in proc.stderr
-  assert sorted(os.listdir(sharded / "records" / "flash3d_only")) == ["7.json", "8.json", "9.json"]
+  assert sorted(os.listdir(sharded / "records" / "r0_only")) == ["7.json", "8.json", "9.json"]
   proc = _run(MERGE, f"--workdir={sharded}", methods, *FAST)
   assert proc.returncode == 0, proc.stderr[-3000:]
   a = json.loads((single / "table.json").read_text())
