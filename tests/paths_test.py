@@ -120,7 +120,8 @@ def test_agrees_with_schedule_pose(yaw, back):
   """Pose(yaw, backward) = turn by yaw, then move back along the turned camera's -z."""
   spec = f"turn_right:{yaw}:1" + (f",backward:{back}:1" if back else "")
   c2w = paths.path_transforms(spec)[-1]
-  viewmat = np.asarray(schedule.Pose(yaw, back).camera(_cam0()).viewmat, np.float64)
+  pose = schedule.Pose.yaw(yaw).backward(back) if back else schedule.Pose.yaw(yaw)
+  viewmat = np.asarray(pose.camera(_cam0()).viewmat, np.float64)
   np.testing.assert_allclose(np.linalg.inv(c2w), viewmat, atol=1e-6)
 
 
