@@ -320,3 +320,60 @@ def test_make_backend_file_and_mapping_from_config_paths(tmp_path):
   c.caption.mapping_file = _write(tmp_path / "mine.json", '{"0_4.jpg": "from file"}')
   cap = backends.make_backend(backends.CAPTIONERS, "caption", "mapping", c)
   assert cap(_random_image(), image_name="0_4.jpg") == "from file"
+
+
+@pytest.fixture
+def restore_registries():
+  """Names a test registers are removed again (the table is process-wide)."""
+  saved = {k: dict(backends.registered(k)) for k in backends.KINDS}
+  yield
+  for k, table in saved.items():
+    backends.registered(k).clear()
+    backends.registered(k).update(table)
+
+
+def test_one_table_holds_every_kind_the_predictors_included():
+  from fd_jax.completion import stages  # pylint: disable=g-import-not-at-top  (registers them)
+  assert backends.KINDS == ("caption", "inpaint", "depth", "predictor")
+  assert backends.registered("caption") is backends.CAPTIONERS
+  assert backends.registered("inpaint") is backends.INPAINTERS
+  assert backends.registered("depth") is backends.DEPTH_ESTIMATORS
+  assert backends.registered("predictor") is stages.PREDICTORS
+  assert set(stages.PREDICTORS) == {"geometric", "flash3d"}
+  with pytest.raises(UserError, match="unknown backend kind 'colour'.*'caption'"):
+    backends.registered("colour")
+  with pytest.raises(UserError, match="unknown predictor backend 'nerf'.*'geometric'"):
+    backends.check_name("predictor", "nerf")
+
+
+def test_register_adds_a_name_that_build_makes_from_the_config(restore_registries):
+  c = default.get_config()
+  seen = []
+
+  def factory(config):
+    seen.append(config)
+    return backends.StaticCaptioner("mine")
+
+  assert backends.register("caption", "mine", factory) is factory
+  backends.check_name("caption", "mine")
+  c.caption.backend = "mine"
+  assert backends.build("caption", c)(_random_image()) == "mine" and seen == [c]
+  # The old (registry, kind, name) lookups see the same table.
+  old = backends.make_backend(backends.CAPTIONERS, "caption", "mine", c)
+  assert old(_random_image()) == "mine"
+
+
+def test_registering_an_existing_name_needs_overwrite(restore_registries):
+  with pytest.raises(UserError, match="inpaint backend 'opencv_telea' is already registered.*"
+                     "overwrite=True"):
+    backends.register("inpaint", "opencv_telea", lambda c: None)
+  assert backends.INPAINTERS["opencv_telea"] is not None
+  replacement = lambda c: "replaced"
+  backends.register("inpaint", "opencv_telea", replacement, overwrite=True)
+  assert backends.build("inpaint", default.get_config()) == "replaced"
+  with pytest.raises(UserError, match="must be callable"):
+    backends.register("depth", "mine", "not a factory")
+  with pytest.raises(UserError, match="non-empty string"):
+    backends.register("depth", "", lambda c: None)
+  with pytest.raises(UserError, match="unknown backend kind"):
+    backends.register("depths", "mine", lambda c: None)

@@ -1,6 +1,14 @@
 """Registries: a config string -> a factory `factory(config) -> backend`.
 
-An unknown name raises a `UserError` listing the known ones. Real-model backends
+One table, one registry per kind (`KINDS`), each named by `config[kind].backend`:
+  caption   -> a `Captioner`        (`config.caption.backend`)
+  inpaint   -> an `Inpainter`       (`config.inpaint.backend`)
+  depth     -> a `DepthEstimator`   (`config.depth.backend`)
+  predictor -> a `GaussianPredictor` (`config.predictor.backend`; registered by
+               `fd_jax.completion.stages`, which sits above this layer)
+`register(kind, name, factory)` adds a name (an existing one only with `overwrite=True`),
+`check_name` / `build` look names up. An unknown name raises a `UserError` listing the
+known ones. Real-model backends
 (diffusion, VLMs, learned depth, PatchMatch) live in their own modules and need
 optional extras; they register here through `_lazy`, which imports the module only
 when the backend is built and turns a missing extra into a `UserError` naming it, so
@@ -23,7 +31,8 @@ from fd_jax.backends.basic import (
 )
 from fd_jax.errors import UserError
 
-__all__ = ["CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "check_backend_name", "make_backend"]
+__all__ = ["KINDS", "CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "register", "registered",
+           "check_name", "build", "check_backend_name", "make_backend"]
 
 
 def _lazy(module: str, factory: str, *, key: str, name: str, extra: str,
@@ -66,6 +75,48 @@ DEPTH_ESTIMATORS: dict[str, Callable] = {
     "transformers_depth": _lazy("learned_depth", "make_depth", key="depth",
                                 name="transformers_depth", extra="depth", needs=_TORCH),
 }
+
+
+# The config section whose `backend` field names each kind's choice is the kind itself.
+KINDS = ("caption", "inpaint", "depth", "predictor")
+_TABLE: dict[str, dict[str, Callable]] = {
+    "caption": CAPTIONERS, "inpaint": INPAINTERS, "depth": DEPTH_ESTIMATORS, "predictor": {}}
+
+
+def registered(kind: str) -> dict[str, Callable]:
+  """The live registry of `kind` (name -> factory); add to it with `register`."""
+  if kind not in _TABLE:
+    raise UserError(f"unknown backend kind {kind!r}; choose one of {list(KINDS)}")
+  return _TABLE[kind]
+
+
+def register(kind: str, name: str, factory: Callable, *, overwrite: bool = False) -> Callable:
+  """Makes `--config.<kind>.backend=<name>` build `factory(config)`; returns `factory`.
+
+  `kind` is one of `KINDS`. A name already registered (a built-in one included) is an
+  error unless `overwrite=True` replaces it.
+  """
+  table = registered(kind)
+  if not isinstance(name, str) or not name:
+    raise UserError(f"register({kind!r}, {name!r}, ...): the name must be a non-empty string")
+  if not callable(factory):
+    raise UserError(f"register({kind!r}, {name!r}, ...): the factory must be callable as "
+                    "factory(config) -> backend")
+  if name in table and not overwrite:
+    raise UserError(f"{kind} backend {name!r} is already registered; pick another name or "
+                    "pass overwrite=True to replace it")
+  table[name] = factory
+  return factory
+
+
+def check_name(kind: str, name: str) -> None:
+  """Unknown names (or kinds) are a UserError listing the choices."""
+  check_backend_name(registered(kind), kind, name)
+
+
+def build(kind: str, config):
+  """The backend `config[kind].backend` names, built from the config."""
+  return make_backend(registered(kind), kind, config[kind].backend, config)
 
 
 def check_backend_name(registry: dict[str, Callable], kind: str, name: str) -> None:

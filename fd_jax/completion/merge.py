@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from fd_jax.splatting import camera as camera_lib
 from fd_jax.splatting import gaussians as gs
 
-__all__ = ["keep_pixels", "to_world", "merge", "capacity_for"]
+__all__ = ["keep_pixels", "to_world", "merge", "capacity_for", "with_room"]
 
 CAPACITY_BUCKET = 16384  # Scene capacities are multiples of this.
 
@@ -69,13 +69,15 @@ def capacity_for(n: int) -> int:
   return -(-n // CAPACITY_BUCKET) * CAPACITY_BUCKET
 
 
-def merge(scene: gs.GaussianScene, new_world: gs.GaussianScene) -> gs.GaussianScene:
-  """Appends the valid Gaussians of `new_world`, growing the capacity on the host.
+def with_room(scene: gs.GaussianScene, extra: int) -> gs.GaussianScene:
+  """`scene` with free slots for `extra` more Gaussians: itself when they fit, else
+  compacted (on the host) into `capacity_for(valid + extra)` slots, so that jitted
+  consumers recompile only when a bucket is crossed. The scene's one growth rule
+  (`merge` and `stages.lift`)."""
+  need = gs.num_valid(scene) + int(extra)
+  return gs.compact(scene, capacity=capacity_for(need)) if need > scene.capacity else scene
 
-  Capacity grows to `capacity_for(everything)`, so that jitted consumers recompile
-  only when a bucket is crossed.
-  """
-  need = gs.num_valid(scene) + gs.num_valid(new_world)
-  if need > scene.capacity:
-    scene = gs.compact(scene, capacity=capacity_for(need))
-  return gs.append_into_capacity(scene, new_world)
+
+def merge(scene: gs.GaussianScene, new_world: gs.GaussianScene) -> gs.GaussianScene:
+  """Appends the valid Gaussians of `new_world`, growing the capacity (`with_room`)."""
+  return gs.append_into_capacity(with_room(scene, gs.num_valid(new_world)), new_world)

@@ -108,22 +108,27 @@ class CompletedView(NamedTuple):
 
 # --- predictors and R0 -----------------------------------------------------------------
 
-PREDICTORS: dict[str, Callable] = {
-    "geometric": lambda c: predictor_lib.GeometricPredictor(
-        scale_factor=c.predictor.scale_factor, thickness=c.predictor.thickness,
-        opacity=c.predictor.opacity, sh_degree=c.predictor.sh_degree,
-        second_layer=c.predictor.second_layer,
-        second_layer_offset=c.predictor.second_layer_offset,
-        second_layer_opacity=c.predictor.second_layer_opacity,
-        second_layer_scale_factor=c.predictor.second_layer_scale_factor),
-    "flash3d": flash3d_checkpoint.predictor_from_config,  # learned; needs predictor.params
-}
+def _geometric(c):
+  return predictor_lib.GeometricPredictor(
+      scale_factor=c.predictor.scale_factor, thickness=c.predictor.thickness,
+      opacity=c.predictor.opacity, sh_degree=c.predictor.sh_degree,
+      second_layer=c.predictor.second_layer,
+      second_layer_offset=c.predictor.second_layer_offset,
+      second_layer_opacity=c.predictor.second_layer_opacity,
+      second_layer_scale_factor=c.predictor.second_layer_scale_factor)
+
+
+# The predictors join the backends' table (`fd_jax.backends.register`, kind "predictor"),
+# so one lookup, one error message and one `register` serve every stage.
+backends.register("predictor", "geometric", _geometric)
+backends.register("predictor", "flash3d",  # learned; needs predictor.params
+                  flash3d_checkpoint.predictor_from_config)
+PREDICTORS: dict[str, Callable] = backends.registered("predictor")
 
 
 def make_predictor(config):
   """The `GaussianPredictor` named by `config.predictor.backend`."""
-  backends.check_backend_name(PREDICTORS, "predictor", config.predictor.backend)
-  return PREDICTORS[config.predictor.backend](config)
+  return backends.build("predictor", config)
 
 
 def initial_scene(config, view, predict, depth_backend=None):
@@ -135,8 +140,7 @@ def initial_scene(config, view, predict, depth_backend=None):
   """
   if config.depth.input_backend == "model":
     if depth_backend is None:
-      depth_backend = backends.make_backend(backends.DEPTH_ESTIMATORS, "depth",
-                                            config.depth.backend, config)
+      depth_backend = backends.build("depth", config)
     depth0 = np.asarray(depth_backend(view.image), np.float32)
   else:
     depth0 = view.depth
@@ -255,10 +259,8 @@ def lift(state: RunState, predict, view: CompletedView, cam: camera_lib.Camera,
   b = int(predict.border)
   added = int(keep.sum()) * (
       new.capacity // ((keep.shape[0] + 2 * b) * (keep.shape[1] + 2 * b)))
-  scene = state.scene
-  if gs.num_valid(scene) + added > scene.capacity:
-    scene = gs.compact(scene, capacity=merge.capacity_for(gs.num_valid(scene) + added))
-  scene = _place_jit(scene, new, jnp.asarray(keep), lift_cam, border=b)
+  scene = _place_jit(merge.with_room(state.scene, added), new, jnp.asarray(keep), lift_cam,
+                     border=b)
   ys, xs = np.nonzero(hole)
   focus = (float(xs.mean()) + 0.5, float(ys.mean()) + 0.5) if xs.size else None
   return dataclasses.replace(state, scene=scene, frames=state.frames + (
