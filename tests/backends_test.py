@@ -325,6 +325,8 @@ def test_make_backend_file_and_mapping_from_config_paths(tmp_path):
 @pytest.fixture
 def restore_registries():
   """Names a test registers are removed again (the table is process-wide)."""
+  from fd_jax.completion import stages  # pylint: disable=g-import-not-at-top,unused-import
+  # (stages registers the predictors: saved before, they survive the restore)
   saved = {k: dict(backends.registered(k)) for k in backends.KINDS}
   yield
   for k, table in saved.items():

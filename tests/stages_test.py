@@ -12,7 +12,7 @@ from jax._src import dispatch
 
 from configs import default
 from fd_jax import backends
-from fd_jax.completion import outputs, pipeline, stages
+from fd_jax.completion import events, pipeline, stages
 from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.schedule import Pose
 from fd_jax.data import inputs
@@ -100,21 +100,16 @@ def two_runs(tmp_path_factory):
 
   jax.monitoring.register_event_duration_secs_listener(listen)
   at_step = []
-  write_step = outputs.write_step
 
-  def counting_write_step(*args, **kwargs):
-    at_step.append(compiles[0])
-    return write_step(*args, **kwargs)
+  def count_at_step_end(event):  # a callback: runs after the step's outputs are written
+    if isinstance(event, events.StepFinished):
+      at_step.append(compiles[0])
 
   c = default.get_config("smoke")
   c.schedule.angles = (10.0, -10.0, 20.0)
   c.output.turntable = False
   dirs = [str(tmp_path_factory.mktemp(f"run{i}")) for i in range(2)]
-  outputs.write_step = counting_write_step
-  try:
-    first = pipeline.complete(c, dirs[0])
-  finally:
-    outputs.write_step = write_step
+  first = pipeline.complete(c, dirs[0], callbacks=[count_at_step_end])
   second = pipeline.complete(c, dirs[1])
   return first, second, dirs, at_step
 

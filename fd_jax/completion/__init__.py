@@ -1,5 +1,7 @@
 """The FlashDreamer loop: predictors (`predictor`, `flash3d`), coverage masks
 (`masking`), re-projection (`reproject`), depth alignment (`align`), merging
 (`merge`), the merge optimisation (`optimise`), pose schedules (`schedule`), the
-named stages (`stages`), their composition (`pipeline`) and the workdir outputs
-(`outputs`)."""
+named stages (`stages`), the stage objects of a run (`hosts`), its checks
+(`validation`) and capacity bounds (`capacity`), the events it reports (`events`) to
+callbacks (`callbacks`: timing, outputs, the log), their composition (`pipeline`) and
+the workdir outputs (`outputs`)."""
