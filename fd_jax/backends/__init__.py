@@ -3,7 +3,8 @@
 `protocols` defines the call shapes, `basic` the backends that need only the core,
 `registry` maps config names to factories (`register` adds one, of any kind, predictors
 included); the real-model backends (`diffusion_inpaint`, `vlm_caption`, `learned_depth`,
-`patchmatch_inpaint`) need an optional extra and are imported only when built (never at `import fd_jax`).
+`patchmatch_inpaint`) need an optional extra and are imported only when built (never at
+`import fd_jax`).
 """
 
 from fd_jax.backends.basic import (
