@@ -59,6 +59,9 @@ def test_smoke_run_writes_every_output(smoke_run):
   assert entry["coverage_before"] < 0.95
   assert np.isfinite(entry["psnr"]) and entry["psnr"] > 12
   assert set(metrics["timing_s"]) >= {"predict", "render", "inpaint", "optimise", "total"}
+  from fd_jax.splatting import native  # pylint: disable=g-import-not-at-top
+  assert metrics["rasterizer"] == native.describe()  # the path the run used, e.g. native
+  assert f"rasterizer: {native.summary()}" in (workdir / "log.txt").read_text()
   assert sorted(os.listdir(workdir.parent)) == ["run"]  # no staging or partial folder left
 
 

@@ -29,13 +29,17 @@ def test_the_section_has_its_snippets():
   assert any("hosts=pipeline.Hosts(" in b for b in blocks)
   assert any("backends.register(" in b for b in blocks)
   assert any("callbacks=[" in b for b in blocks)
+  assert any('backends.register("loss"' in b for b in blocks)
+  assert any("poses=poses" in b for b in blocks)
 
 
 @pytest.fixture
 def restored_registries():
   from fd_jax.completion import stages  # pylint: disable=g-import-not-at-top,unused-import
   # (stages registers the predictors: saved before, they survive the restore)
-  saved = {k: dict(backends.registered(k)) for k in backends.KINDS}
+  from fd_jax.completion import optimise  # pylint: disable=g-import-not-at-top,unused-import
+  # (and losses / optimise register theirs)
+  saved = {k: dict(backends.registered(k)) for k in backends.REGISTRY_KINDS}
   yield
   for k, table in saved.items():
     backends.registered(k).clear()

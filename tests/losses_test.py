@@ -122,3 +122,24 @@ def test_register_loss_adds_a_factory():
     assert float(fn(a, b)) == pytest.approx(np.mean((a - b.astype(np.float64)) ** 2), abs=1e-6)
   finally:
     del losses.LOSSES["test_l2"]
+
+
+def test_losses_and_optimizers_are_kinds_of_the_one_backend_registry():
+  from fd_jax import backends  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import optimise  # pylint: disable=g-import-not-at-top
+  assert backends.registered("loss") is losses.LOSSES
+  assert backends.registered("optimizer") is optimise.OPTIMIZERS
+  assert {"loss", "optimizer"} <= set(backends.REGISTRY_KINDS)
+  assert backends.FIELDS["loss"] == "optimise.loss"
+  factory = lambda settings: losses.l1
+  backends.register("loss", "test_via_backends", factory)
+  try:
+    assert losses.LOSSES["test_via_backends"] is factory
+    losses.check_loss_name("test_via_backends")  # known now
+    with pytest.raises(UserError, match="loss backend 'test_via_backends' is already registered"):
+      losses.register_loss("test_via_backends", factory)
+    losses.register_loss("test_via_backends", factory, overwrite=True)
+    with pytest.raises(UserError, match="loss backend 'l1' is already registered"):
+      backends.register("loss", "l1", factory)  # built-in names are protected too
+  finally:
+    del losses.LOSSES["test_via_backends"]

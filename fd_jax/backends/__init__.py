@@ -21,8 +21,10 @@ from fd_jax.backends.protocols import Captioner, DepthEstimator, Inpainter
 from fd_jax.backends.registry import (
                                    CAPTIONERS,
                                    DEPTH_ESTIMATORS,
+                                   FIELDS,
                                    INPAINTERS,
                                    KINDS,
+                                   REGISTRY_KINDS,
                                    build,
                                    check_backend_name,
                                    check_name,
@@ -35,6 +37,6 @@ __all__ = [
     "Captioner", "Inpainter", "DepthEstimator",
     "StaticCaptioner", "MappingCaptioner", "OpenCVInpainter", "FileDepth", "ConstantDepth",
     "RenderedDepth", "complete_depth", "inpaint_arguments",
-    "KINDS", "CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "register", "registered",
+    "KINDS", "REGISTRY_KINDS", "FIELDS", "CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "register", "registered",
     "check_name", "build", "check_backend_name", "make_backend",
 ]

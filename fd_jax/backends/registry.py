@@ -6,6 +6,9 @@ One table, one registry per kind (`KINDS`), each named by `config[kind].backend`
   depth     -> a `DepthEstimator`   (`config.depth.backend`)
   predictor -> a `GaussianPredictor` (`config.predictor.backend`; registered by
                `fd_jax.completion.stages`, which sits above this layer)
+and, for the merge optimisation (registered by `fd_jax.completion.losses` / `optimise`):
+  loss      -> factory(settings) -> loss(render, target)   (`config.optimise.loss`)
+  optimizer -> factory(learning_rate) -> optax transform   (`config.optimise.optimizer`)
 `register(kind, name, factory)` adds a name (an existing one only with `overwrite=True`),
 `check_name` / `build` look names up. An unknown name raises a `UserError` listing the
 known ones. Real-model backends
@@ -31,7 +34,7 @@ from fd_jax.backends.basic import (
 )
 from fd_jax.errors import UserError
 
-__all__ = ["KINDS", "CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "register", "registered",
+__all__ = ["KINDS", "REGISTRY_KINDS", "FIELDS", "CAPTIONERS", "INPAINTERS", "DEPTH_ESTIMATORS", "register", "registered",
            "check_name", "build", "check_backend_name", "make_backend"]
 
 
@@ -77,23 +80,29 @@ DEPTH_ESTIMATORS: dict[str, Callable] = {
 }
 
 
-# The config section whose `backend` field names each kind's choice is the kind itself.
+# The run's stages: the config section whose `backend` field names each kind's choice is
+# the kind itself.
 KINDS = ("caption", "inpaint", "depth", "predictor")
 _TABLE: dict[str, dict[str, Callable]] = {
-    "caption": CAPTIONERS, "inpaint": INPAINTERS, "depth": DEPTH_ESTIMATORS, "predictor": {}}
+    "caption": CAPTIONERS, "inpaint": INPAINTERS, "depth": DEPTH_ESTIMATORS, "predictor": {},
+    "loss": {}, "optimizer": {}}
+REGISTRY_KINDS = tuple(_TABLE)  # every kind `register` takes
+FIELDS = {**{k: f"{k}.backend" for k in KINDS}, "loss": "optimise.loss",
+          "optimizer": "optimise.optimizer"}  # the config field naming each kind's choice
 
 
 def registered(kind: str) -> dict[str, Callable]:
   """The live registry of `kind` (name -> factory); add to it with `register`."""
   if kind not in _TABLE:
-    raise UserError(f"unknown backend kind {kind!r}; choose one of {list(KINDS)}")
+    raise UserError(f"unknown backend kind {kind!r}; choose one of {list(REGISTRY_KINDS)}")
   return _TABLE[kind]
 
 
 def register(kind: str, name: str, factory: Callable, *, overwrite: bool = False) -> Callable:
-  """Makes `--config.<kind>.backend=<name>` build `factory(config)`; returns `factory`.
+  """Makes `--config.<FIELDS[kind]>=<name>` choose `factory`; returns `factory`.
 
-  `kind` is one of `KINDS`. A name already registered (a built-in one included) is an
+  `kind` is one of `REGISTRY_KINDS`; a stage's factory is `factory(config)`, a loss's
+  `factory(settings)`, an optimiser's `factory(learning_rate)`. A name already registered (a built-in one included) is an
   error unless `overwrite=True` replaces it.
   """
   table = registered(kind)

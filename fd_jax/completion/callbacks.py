@@ -25,6 +25,7 @@ from fd_jax.completion import outputs
 from fd_jax.data import io as io_lib
 from fd_jax.progress import ProgressLog
 from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import native
 
 __all__ = ["STAGES", "ENDS", "Timer", "timing_seconds", "OutputWriter", "ProgressLogger",
            "built_in"]
@@ -98,6 +99,7 @@ class OutputWriter:
                                      self.eval_poses, event.state.scene, self.renderer,
                                      self.initial_observed, self.cameras, self.log)
       result["timing_s"] = timing_seconds(self.timing)
+      result["rasterizer"] = native.describe()  # which path the renders ran (native / XLA)
       io_lib.save_json(self.stage.file("metrics.json"), result)
       self.metrics = result
 
@@ -112,6 +114,7 @@ class ProgressLogger:
     log, c = self.log, self.config
     if isinstance(event, ev.RunStarted):
       self.view, self.total = event.view, len(event.poses)
+      log(f"rasterizer: {native.summary()}")
       for kind in event.given:  # config.json names a backend the run did not use
         obj = getattr(event.hosts, {k: f for f, k in hosts_lib.KIND_OF.items()}[kind])
         log(f"note: {kind} is the given {type(obj).__name__}, not {kind}.backend="

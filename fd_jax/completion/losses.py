@@ -9,7 +9,9 @@
   LOSSES maps a name to a factory `factory(settings) -> loss function`, called once on the
   host when the step is built; `settings` is the step's `optimise.OptimiseSettings`
   (plain, hashable values: read e.g. `settings.ssim_weight` there, never a ConfigDict).
-  `register_loss(name, factory)` adds one; `check_loss_name` validates a config's name.
+  It is the "loss" registry of `fd_jax.backends.register` (one table for every kind):
+  `backends.register("loss", name, factory)` or `register_loss(name, factory)` adds one;
+  `check_loss_name` validates a config's name.
 
     l1        mean |render - target| (FlashDreamer's loss).
     l1_dssim  (1 - w) L1 + w (1 - SSIM), w = `optimise.ssim_weight` (3DGS: 0.2).
@@ -29,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fd_jax import backends
 from fd_jax.errors import UserError
 
 __all__ = ["LossFn", "LOSSES", "register_loss", "check_loss_name", "make_loss", "l1",
@@ -87,16 +90,16 @@ def l1_dssim(render, target, *, ssim_weight: float) -> jax.Array:
   return (1.0 - w) * l1(render, target) + w * (1.0 - ssim_3dgs(render, target))
 
 
-LOSSES: dict[str, Callable] = {
-    "l1": lambda settings: l1,
-    "l1_dssim": lambda settings: lambda r, t: l1_dssim(
-        r, t, ssim_weight=float(settings.ssim_weight)),
-}
+LOSSES: dict[str, Callable] = backends.registered("loss")
+LOSSES.setdefault("l1", lambda settings: l1)
+LOSSES.setdefault("l1_dssim", lambda settings: lambda r, t: l1_dssim(
+    r, t, ssim_weight=float(settings.ssim_weight)))
 
 
-def register_loss(name: str, factory: Callable) -> None:
-  """Adds (or replaces) `name`: `factory(settings) -> LossFn`, see the module docstring."""
-  LOSSES[name] = factory
+def register_loss(name: str, factory: Callable, *, overwrite: bool = False) -> Callable:
+  """`backends.register("loss", name, factory)`: `factory(settings) -> LossFn` (module
+  docstring); an existing name only with `overwrite=True`."""
+  return backends.register("loss", name, factory, overwrite=overwrite)
 
 
 def check_loss_name(name: str) -> None:

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from fd_jax import backends
 from fd_jax.completion import losses
 from fd_jax.errors import UserError
 from fd_jax.splatting import gaussians as gs
@@ -43,16 +44,18 @@ __all__ = ["Frames", "OptimiseSettings", "OPTIMIZERS", "register_optimizer",
 
 TRAINABLE = ("means", "quats", "log_scales", "opacity_logits", "sh")
 
-OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = {
-    "adam": optax.adam,
-}
+# The "optimizer" registry of `fd_jax.backends.register` (one table for every kind).
+OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = (
+    backends.registered("optimizer"))
+OPTIMIZERS.setdefault("adam", optax.adam)
 
 
-def register_optimizer(name: str,
-                       factory: Callable[[float], optax.GradientTransformation]) -> None:
-  """Adds (or replaces) `name`: `factory(learning_rate)` -> an optax transformation (one
-  per trainable leaf, each at the leaf's learning rate)."""
-  OPTIMIZERS[name] = factory
+def register_optimizer(name: str, factory: Callable[[float], optax.GradientTransformation],
+                       *, overwrite: bool = False) -> Callable:
+  """`backends.register("optimizer", name, factory)`: `factory(learning_rate)` -> an optax
+  transformation (one per trainable leaf, each at the leaf's learning rate); an existing
+  name only with `overwrite=True`."""
+  return backends.register("optimizer", name, factory, overwrite=overwrite)
 
 
 def check_optimizer_name(name: str) -> None:
