@@ -42,7 +42,10 @@ import numpy as np
 
 import fd_jax
 from fd_jax import allocator
+from fd_jax.splatting import binning
+from fd_jax.splatting import compositing
 from fd_jax.splatting import native
+from fd_jax.splatting import projection
 from fd_jax.splatting import rasterizer as rast
 from fd_jax.splatting import sh as sh_lib
 
@@ -141,21 +144,21 @@ def _pieces(args, width, height, tile_size, cap, repeats):
   means, quats, scales, opacities, sh, viewmat, K = args
   proj = rast.project(means, quats, scales, opacities, viewmat, K, width=width,
                       height=height)
-  ntx, nty = rast._tile_grid(width, height, tile_size)  # pylint: disable=protected-access
-  gauss_idx, loads, *_ = jax.jit(lambda p: rast._bin(  # pylint: disable=protected-access
+  ntx, nty = binning.tile_grid(width, height, tile_size)
+  gauss_idx, loads, *_ = jax.jit(lambda p: binning.bin_gaussians(
       p, width, height, tile_size, cap.max_intersections,
-      rast._round_up(cap.tile_capacity, rast.UNROLL)))(proj)  # pylint: disable=protected-access
+      binning.round_up(cap.tile_capacity, compositing.UNROLL)))(proj)
   rgb = sh_lib.sh_to_color(3, sh, means)
-  table = rast._attribute_table(proj, opacities, rgb)  # pylint: disable=protected-access
-  pix = rast._pixel_grid(ntx, nty, tile_size, jnp.float32)  # pylint: disable=protected-access
-  fwd = jax.jit(rast._composite)  # pylint: disable=protected-access
+  table = projection.attribute_table(proj, opacities, rgb)
+  pix = compositing.pixel_grid(ntx, nty, tile_size, jnp.float32)
+  fwd = jax.jit(compositing.composite)
   out = jax.block_until_ready(fwd(table, gauss_idx, pix, loads))
   cot = tuple(jnp.ones_like(o) for o in out)
-  bwd = jax.jit(rast._composite_bwd)  # pylint: disable=protected-access
+  bwd = jax.jit(compositing.composite_bwd)
   # The residuals exactly as the custom VJP's forward saves them.
-  _, res = jax.jit(rast._composite_fwd)(table, gauss_idx, pix, loads)  # pylint: disable=protected-access
+  _, res = jax.jit(compositing.composite_fwd)(table, gauss_idx, pix, loads)
   jax.block_until_ready(bwd(res, cot))
-  steps = rast._round_up(int(jnp.max(loads)), rast.UNROLL)  # pylint: disable=protected-access
+  steps = binning.round_up(int(jnp.max(loads)), compositing.UNROLL)
   if native.backend() == "native":  # each tile runs its own list (and stops early)
     pairs = int(jnp.sum(loads)) * tile_size * tile_size
   else:  # lock step: every tile for every slot up to the longest list

@@ -19,7 +19,7 @@ LAYERS = (
     # alignment (by the learned-depth backend and the completion loop).
     ("pure", ("fd_jax.evaluation.metrics", "fd_jax.evaluation.distribution_metrics",
               "fd_jax.evaluation.layout", "fd_jax.completion.align")),
-    ("splatting", ("fd_jax.splatting",)),  # gaussians, camera, sh, rasterizer, ply
+    ("splatting", ("fd_jax.splatting",)),  # gaussians, camera, sh, rasterizer, ply, ...
     ("data", ("fd_jax.data",)),  # io, inputs, replica, synthetic
     ("backends", ("fd_jax.backends",)),
     ("completion", ("fd_jax.completion",)),

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from rasterizer_test import edge_case_scene, random_scene
 
+from fd_jax.splatting import binning
+from fd_jax.splatting import compositing
 from fd_jax.splatting import native
 from fd_jax.splatting import rasterizer as rast
 from fd_jax.splatting import sh as sh_lib
@@ -102,8 +104,8 @@ def test_native_binning_is_bit_identical(monkeypatch, capacity, dtype):
     s["means"][::7, 2] = s["means"][3, 2]  # depth ties: index order must break them
     args = [jnp.asarray(s[k], dtype) for k in KEYS]
     proj = rast.project(*args[:4], args[5], args[6], width=width, height=height)
-    cap = rast._round_up(capacity["tile_capacity"], rast.UNROLL)  # pylint: disable=protected-access
-    binned = lambda: jax.jit(lambda p: rast._bin(  # pylint: disable=protected-access
+    cap = binning.round_up(capacity["tile_capacity"], compositing.UNROLL)
+    binned = lambda: jax.jit(lambda p: binning.bin_gaussians(
         p, width, height, tile, capacity["max_intersections"], cap,
         capacity.get("max_visible")))(proj)
     want = _with(monkeypatch, "xla", binned)
@@ -228,6 +230,8 @@ def test_without_a_compiler_auto_renders_with_the_xla_paths_and_warns_once(tmp_p
   code = """
 import jax.numpy as jnp, numpy as np
 import fd_jax
+from fd_jax.splatting import binning
+from fd_jax.splatting import compositing
 from fd_jax.splatting import native
 out = fd_jax.rasterize(jnp.array([[0.0, 0.0, 3.0]]), jnp.array([[1.0, 0, 0, 0]]),
                        jnp.full((1, 3), 0.3), jnp.array([0.8]), jnp.array([[1.0, 0.5, 0.2]]),

@@ -10,6 +10,7 @@ import reference_rasterizer as ref
 from jax import test_util as jtu
 
 import fd_jax
+from fd_jax.splatting import binning
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import rasterizer as rast
 
@@ -458,8 +459,8 @@ def test_plan_capacity_matches_the_rasterizer_counts():
   cap = rast.plan_capacity(*args, width=48, height=40, margin=1.0)
   out = run_fast(s, 48, 40, tile_capacity=cap.tile_capacity,
                  max_intersections=cap.max_intersections)
-  assert cap.max_intersections == rast._round_up(int(out.num_intersections) + 1, 4096)
-  assert cap.tile_capacity == rast._round_up(int(out.max_tile_load) + 1, 32)
+  assert cap.max_intersections == binning.round_up(int(out.num_intersections) + 1, 4096)
+  assert cap.tile_capacity == binning.round_up(int(out.max_tile_load) + 1, 32)
 
 
 def _touching(s, width, height, K=None):
@@ -468,7 +469,7 @@ def _touching(s, width, height, K=None):
                                                     "viewmat")]
   p = rast.project(*args, jnp.asarray(s["K"] if K is None else K, jnp.float32), width=width,
                    height=height)
-  return int(jnp.sum(rast._tile_ranges(p, width, height, 8)[2] > 0))
+  return int(jnp.sum(binning.tile_ranges(p, width, height, 8)[2] > 0))
 
 
 def test_max_visible_gives_the_same_image_and_gradients():
@@ -506,7 +507,7 @@ def test_plan_capacity_counts_visible_gaussians():
   args = [np.asarray(s[k], np.float32) for k in
           ("means", "quats", "scales", "opacities", "viewmat", "K")]
   cap = rast.plan_capacity(*args, width=40, height=24)
-  assert cap.max_visible == rast._round_up(_touching(s, 40, 24) + 1, 4096)
+  assert cap.max_visible == binning.round_up(_touching(s, 40, 24) + 1, 4096)
 
 
 def test_window_plan_bounds_every_tile_aligned_window():
@@ -515,8 +516,8 @@ def test_window_plan_bounds_every_tile_aligned_window():
   args = [jnp.asarray(s[k], jnp.float32) for k in
           ("means", "quats", "scales", "opacities", "viewmat", "K")]
   proj = rast.project(*args, width=width, height=height)
-  bound = [int(v) for v in rast._count_stats(proj, width, height, 8, (cw, ch))]
-  frame = [int(v) for v in rast._count_stats(proj, width, height, 8)]
+  bound = [int(v) for v in binning.count_stats(proj, width, height, 8, (cw, ch))]
+  frame = [int(v) for v in binning.count_stats(proj, width, height, 8)]
   worst = [0, 0, 0]
   for oy in range(0, height - ch + 1, 8):
     for ox in range(0, width - cw + 1, 8):
@@ -524,7 +525,7 @@ def test_window_plan_bounds_every_tile_aligned_window():
       K[0, 2] -= ox
       K[1, 2] -= oy
       p = rast.project(*args[:5], jnp.asarray(K), width=cw, height=ch)
-      worst = [max(w, int(v)) for w, v in zip(worst, rast._count_stats(p, cw, ch, 8))]
+      worst = [max(w, int(v)) for w, v in zip(worst, binning.count_stats(p, cw, ch, 8))]
   assert all(b >= w for b, w in zip(bound, worst)), (bound, worst)
   assert bound[0] < frame[0] and bound[2] < frame[2]  # tighter than the whole frame's
   # Loose by what partial tiles and shared Gaussians add, not by much.
@@ -541,7 +542,7 @@ def test_stable_argsort_is_numpys_stable_argsort(kind):
        "ties": np.round(rng.uniform(0.0, 3.0, 5000), 1),
        "culled": np.where(rng.uniform(size=5000) < 0.3, np.inf, rng.uniform(0.01, 1.0, 5000))
        }[kind].astype(np.float32)
-  order = jax.jit(rast._stable_argsort)(jnp.asarray(z))  # pylint: disable=protected-access
+  order = jax.jit(binning.stable_argsort)(jnp.asarray(z))
   assert order.dtype == jnp.int32
   np.testing.assert_array_equal(np.asarray(order), np.argsort(z, kind="stable"))
 
@@ -557,7 +558,7 @@ def test_int64_keys_give_the_same_lists(monkeypatch):
           ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")]
   render = lambda: rast.rasterize(*args, width=40, height=24, **kw)  # eager: traced anew
   small = render()
-  monkeypatch.setattr(rast, "_INT32_KEYS", 1)
+  monkeypatch.setattr(binning, "INT32_KEYS", 1)
   large = render()
   for name in ("rgb", "alpha", "depth", "num_intersections", "max_tile_load", "overflow"):
     np.testing.assert_array_equal(np.asarray(getattr(large, name)),
