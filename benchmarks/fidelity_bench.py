@@ -33,7 +33,7 @@ from fd_jax.completion import (  # pylint: disable=wrong-import-position
     pipeline, reproject, schedule, stages)
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
-from fd_jax.data import io as io_lib  # pylint: disable=wrong-import-position
+from fd_jax.data import writers  # pylint: disable=wrong-import-position
 from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
 
 PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle")
@@ -101,7 +101,7 @@ def main():
       if args.size:
         image = resized(image, *(int(v) for v in args.size.lower().split("x")))
       path = os.path.join(tmp, f"{name}.png")
-      io_lib.save_png(path, image)
+      writers.save_png(path, image)
       c = default.get_config()  # width = height = 0: the photo's own size
       c.input.image, c.input.hfov_deg = path, 70.0
       c.input.max_side = args.max_side

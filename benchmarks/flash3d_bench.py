@@ -21,7 +21,7 @@ import time
 
 from fd_jax import allocator, cli
 from fd_jax.data import inputs
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 
 
@@ -109,7 +109,7 @@ def _bench(args):
           f"{result['forward_ms']} | {result['min_ms']} | {result['compile_s']} | "
           f"{result['peak_rss_mb']:,} |")
   else:
-    print(io_lib.dumps_json(result))
+    print(writers.dumps_json(result))
 
 
 if __name__ == "__main__":

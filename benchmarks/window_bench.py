@@ -37,7 +37,7 @@ from fd_jax import allocator  # pylint: disable=wrong-import-position
 from fd_jax.completion import optimise, stages  # pylint: disable=wrong-import-position
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
-from fd_jax.data import io as io_lib  # pylint: disable=wrong-import-position
+from fd_jax.data import writers  # pylint: disable=wrong-import-position
 from fd_jax.splatting import camera as camera_lib  # pylint: disable=wrong-import-position
 from fd_jax.splatting import gaussians as gs  # pylint: disable=wrong-import-position
 
@@ -56,7 +56,7 @@ def main():
   image = fidelity_bench.resized(fidelity_bench.photo("motorcycle"), width, height)
   with tempfile.TemporaryDirectory() as tmp:
     path = os.path.join(tmp, "motorcycle.png")
-    io_lib.save_png(path, image)
+    writers.save_png(path, image)
     c = default.get_config()
     c.input.image, c.input.hfov_deg = path, 70.0
     view = inputs.load_input(c.input, [])

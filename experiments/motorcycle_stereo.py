@@ -24,7 +24,8 @@ ROOT = cli.repo_root(__file__)
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
 from fd_jax.completion import pipeline
-from fd_jax.data import io as io_lib
+from fd_jax.data import workdir as workdir_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.evaluation import metrics
 from fd_jax.splatting import camera as camera_lib
@@ -90,12 +91,12 @@ def main(argv):
   if _WORKDIR.value:
     cli.prepare_workdir(_WORKDIR.value, _OVERWRITE.value)
   result, images = evaluate(_CONFIG.value, _SCALE.value)
-  print(io_lib.dumps_json(result, indent=2))
+  print(writers.dumps_json(result, indent=2))
   if _WORKDIR.value:
-    with io_lib.StagedWorkdir(_WORKDIR.value) as stage:
-      io_lib.save_json(stage.file("metrics.json"), result)
+    with workdir_lib.StagedWorkdir(_WORKDIR.value) as stage:
+      writers.save_json(stage.file("metrics.json"), result)
       for name in ("render", "left", "right", "covered"):
-        io_lib.save_png(stage.file(f"{name}.png"), images[name])
+        writers.save_png(stage.file(f"{name}.png"), images[name])
 
 
 if __name__ == "__main__":

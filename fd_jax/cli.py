@@ -31,7 +31,7 @@ from absl import app, flags
 from ml_collections import config_flags
 
 from fd_jax import allocator
-from fd_jax.data import io as io_lib
+from fd_jax.data import workdir as workdir_lib
 from fd_jax.errors import UserError
 
 __all__ = ["repo_root", "define_config", "define_workdir", "define_overwrite", "run", "fail",
@@ -164,12 +164,12 @@ def no_extra_args(argv) -> None:
 
 def check_workdir(workdir: str) -> None:
   """A UserError now (before any work) when `workdir` cannot be created or written."""
-  io_lib.check_writable_folder(workdir, "workdir")
+  workdir_lib.check_writable_folder(workdir, "workdir")
 
 
 def check_output_file(path: str, what: str = "output") -> None:
   """A UserError now when the file `path` cannot be written (its folder is created)."""
-  io_lib.check_writable_folder(path, what, is_file=True)
+  workdir_lib.check_writable_folder(path, what, is_file=True)
 
 
 def prepare_workdir(workdir: str, overwrite: bool) -> None:
@@ -177,7 +177,7 @@ def prepare_workdir(workdir: str, overwrite: bool) -> None:
   that holds no fd_jax run is moved aside now (the run replaces it otherwise refuses)."""
   check_workdir(workdir)
   if overwrite:
-    moved = io_lib.move_aside(workdir)
+    moved = workdir_lib.move_aside(workdir)
     if moved:
       print(f"note: moved the previous contents of {workdir} to {moved}", file=sys.stderr)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import runner as evaluation
@@ -20,9 +20,9 @@ def _write(workdir, method, scene, psnr, clip=None, hole=True, feats=None):
   rec = {"angles": {evaluation.angle_key(a): {
       "psnr": psnr + i, "ssim": 0.5 + 0.1 * i, "psnr_hole": (psnr - 5 + i) if hole else None,
       "hole_fraction": 0.2 if hole else 0.0, "clip": clip} for i, a in enumerate(ANGLES)}}
-  io_lib.save_json(evaluation.record_path(workdir, method, scene), rec)
+  writers.save_json(evaluation.record_path(workdir, method, scene), rec)
   if feats is not None:
-    io_lib.save_npz(evaluation.feature_path(workdir, "inception_fid", method, scene),
+    writers.save_npz(evaluation.feature_path(workdir, "inception_fid", method, scene),
                     features=feats, angles=np.asarray(ANGLES))
 
 
@@ -34,7 +34,7 @@ def _fixture(tmp_path, with_features=True):
     for m in ("_gt", "a", "b"):
       feats[m, s] = rng.normal(size=(len(ANGLES), 8)) + (0 if m == "_gt" else 1 if m == "a" else 3)
       if with_features and m == "_gt":
-        io_lib.save_npz(evaluation.feature_path(w, "inception_fid", "_gt", s),
+        writers.save_npz(evaluation.feature_path(w, "inception_fid", "_gt", s),
                         features=feats[m, s], angles=np.asarray(ANGLES))
   for s, base in (("1", 20.0), ("2", 22.0), ("3", 24.0)):
     _write(w, "a", s, base, clip=0.25, hole=s != "3",
@@ -109,7 +109,7 @@ def test_write_table_files(tmp_path):
 
 def test_scenes_json_names_the_scenes_no_method_has_yet(tmp_path):
   w, _ = _fixture(tmp_path)
-  io_lib.save_json(os.path.join(w, "scenes.json"), {"root": "x", "scenes": ["1", "2", "3", "4"]})
+  writers.save_json(os.path.join(w, "scenes.json"), {"root": "x", "scenes": ["1", "2", "3", "4"]})
   with pytest.raises(UserError, match="method a has no record for scene\\(s\\) 4"):
     eval_table.assemble(w, ["a", "b"], ANGLES)
   assert eval_table.assemble(w, ["a", "b"], ANGLES, allow_partial=True)["a"]["-10"]["n"] == 3

@@ -13,7 +13,7 @@ from PIL import Image
 
 import fd_jax
 from fd_jax.completion import align, masking
-from fd_jax.data import io
+from fd_jax.data import readers
 from fd_jax.errors import UserError
 
 W = H = 32
@@ -243,10 +243,10 @@ def test_loaders_on_damaged_bytes_return_arrays_or_user_errors(tmp_path, ext):
     path.write_bytes(data)
     try:
       if ext in (".npy", ".dpng"):
-        out = io.load_depth(str(path), png_scale=0.001)
+        out = readers.load_depth(str(path), png_scale=0.001)
         assert out.dtype == np.float32 and out.ndim == 2
       else:
-        out = io.load_image(str(path))
+        out = readers.load_image(str(path))
         assert out.dtype == np.float32 and out.ndim == 3 and out.shape[2] == 3
         assert np.isfinite(out).all() and out.min() >= 0 and out.max() <= 1
       outcomes["ok"] += 1

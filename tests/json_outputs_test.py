@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from fd_jax.data import io, replica
+from fd_jax.data import replica
+from fd_jax.data import workdir as workdir_lib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -46,7 +47,7 @@ def test_smoke_run_writes_strict_json_and_h264(tmp_path):
                         capture_output=True, text=True, cwd=str(tmp_path), timeout=900)
   assert proc.returncode == 0, proc.stderr[-3000:]
   docs = _all_json(str(w))
-  assert {"config.json", "metrics.json", io.RUN_MARKER} <= set(docs)
+  assert {"config.json", "metrics.json", workdir_lib.RUN_MARKER} <= set(docs)
   assert all(abs(x) < 1e300 for d in docs.values() for x in _walk_numbers(d))
   # Pose 0 has no hole: its psnr_hole is null, not NaN.
   assert docs["metrics.json"]["angles"]["0"]["psnr_hole"] is None

@@ -20,7 +20,7 @@ LAYERS = (
     ("pure", ("fd_jax.evaluation.metrics", "fd_jax.evaluation.distribution_metrics",
               "fd_jax.evaluation.layout", "fd_jax.completion.align")),
     ("splatting", ("fd_jax.splatting",)),  # gaussians, camera, sh, rasterizer, ply, ...
-    ("data", ("fd_jax.data",)),  # io, inputs, replica, synthetic
+    ("data", ("fd_jax.data",)),  # readers, writers, workdir, inputs, replica, synthetic
     ("backends", ("fd_jax.backends",)),
     ("completion", ("fd_jax.completion",)),
     ("evaluation", ("fd_jax.evaluation",)),

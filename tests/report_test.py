@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.data import replica
 from fd_jax.evaluation import layout
 from fd_jax.evaluation import table as eval_table
@@ -31,16 +31,16 @@ def _evaluation(tmp_path):
       truth = rng.uniform(size=(24, 40, 3)).astype(np.float32)
       gt = replica.paths(data, s)["gt"][a]
       os.makedirs(os.path.dirname(gt), exist_ok=True)
-      Image.fromarray(io_lib.to_uint8(truth)).save(gt, quality=95)
+      Image.fromarray(writers.to_uint8(truth)).save(gt, quality=95)
       for m, noise in (("a", 0.02), ("b", 0.2)):
         image = np.clip(truth + rng.normal(scale=noise, size=truth.shape), 0, 1)
-        io_lib.save_png(layout.result_path(w, m, a, s), image)
+        writers.save_png(layout.result_path(w, m, a, s), image)
     for m, base in (("a", 30.0), ("b", 15.0)):
       rec = {"angles": {layout.angle_key(a): {
           "psnr": base + i + int(s), "ssim": 0.9 - 0.1 * (m == "b"), "psnr_hole": None,
           "hole_fraction": 0.0, "clip": None} for i, a in enumerate(ANGLES)}}
-      io_lib.save_json(layout.record_path(w, m, s), rec)
-  io_lib.save_json(os.path.join(w, "scenes.json"), {"root": data, "scenes": list(SCENES)})
+      writers.save_json(layout.record_path(w, m, s), rec)
+  writers.save_json(os.path.join(w, "scenes.json"), {"root": data, "scenes": list(SCENES)})
   table = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
   eval_table.write_table(w, table, extractor=None)
   return w, data

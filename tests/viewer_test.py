@@ -18,7 +18,7 @@ import pytest
 
 from fd_jax.completion import masking, merge, predictor
 from fd_jax.completion import schedule as schedule_lib
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.data import synthetic
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
@@ -32,7 +32,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def _save_scene(path, scene):
   scene = gs.compact(scene)
-  io_lib.save_npz(path, sh_degree=scene.sh_degree,
+  writers.save_npz(path, sh_degree=scene.sh_degree,
                   **{k: getattr(scene, k) for k in splats.SCENE_KEYS})
 
 
@@ -294,7 +294,7 @@ def test_viewer_in_chromium_matches_fd_jax_render(run_dir):
                                            background=jnp.zeros(3)).rgb)
         psnrs[yaw] = _psnr(shot, np.clip(ref, 0, 1))
         if _DOCS and yaw == 0.0:
-          io_lib.save_png(os.path.join(ROOT, "docs", "images", "viewer_vs_fd_jax.png"),
+          writers.save_png(os.path.join(ROOT, "docs", "images", "viewer_vs_fd_jax.png"),
                           np.concatenate([shot, np.clip(ref, 0, 1)], 1))
       print(f"viewer vs fd_jax.render PSNR: yaw 0 {psnrs[0.0]:.2f} dB, yaw +20 "
             f"{psnrs[20.0]:.2f} dB")

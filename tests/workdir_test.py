@@ -1,4 +1,5 @@
-"""Tests for fd_jax.data.io.StagedWorkdir: replace as a whole, the lock, signals, stale stages."""
+"""Tests for fd_jax.data.workdir.StagedWorkdir: replace as a whole, the lock, signals, stale
+stages."""
 
 import json
 import os
@@ -11,7 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from fd_jax.data import io
+from fd_jax.data import workdir as workdir_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 
 
@@ -20,9 +22,9 @@ def _listing(folder):
 
 
 def _commit_run(workdir, files):
-  stage = io.StagedWorkdir(str(workdir))
+  stage = workdir_lib.StagedWorkdir(str(workdir))
   for name, text in files.items():
-    with io.atomic_write(stage.file(*name.split("/")), "w") as f:
+    with writers.atomic_write(stage.file(*name.split("/")), "w") as f:
       f.write(text)
   stage.commit()
 
@@ -33,17 +35,17 @@ def _commit_run(workdir, files):
 def test_commit_replaces_a_previous_run_as_a_whole(tmp_path):
   workdir = tmp_path / "run"
   _commit_run(workdir, {"views/+30.png": "old", "metrics.json": "{}", "log.txt": "old"})
-  assert _listing(workdir) == [io.RUN_MARKER, "log.txt", "metrics.json", "views"]
-  stage = io.StagedWorkdir(str(workdir))
+  assert _listing(workdir) == [workdir_lib.RUN_MARKER, "log.txt", "metrics.json", "views"]
+  stage = workdir_lib.StagedWorkdir(str(workdir))
   assert os.path.isdir(stage.path) and os.path.dirname(stage.path) == str(tmp_path)
-  io.save_json(stage.file("metrics.json"), {"psnr": 20.0})
-  io.save_png(stage.file("views", "+10.png"), np.zeros((2, 2, 3)))
+  writers.save_json(stage.file("metrics.json"), {"psnr": 20.0})
+  writers.save_png(stage.file("views", "+10.png"), np.zeros((2, 2, 3)))
   assert (workdir / "views" / "+30.png").read_text() == "old"  # untouched until commit
   stage.commit()
-  assert _listing(workdir) == [io.RUN_MARKER, "metrics.json", "views"]
+  assert _listing(workdir) == [workdir_lib.RUN_MARKER, "metrics.json", "views"]
   assert _listing(workdir / "views") == ["+10.png"]  # the old +30 view is gone
   assert json.loads((workdir / "metrics.json").read_text()) == {"psnr": 20.0}
-  marker = json.loads((workdir / io.RUN_MARKER).read_text())
+  marker = json.loads((workdir / workdir_lib.RUN_MARKER).read_text())
   assert marker["pid"] == os.getpid() and marker["format"] == 1
   assert _listing(tmp_path) == ["run"]  # no staging, old copy or lock file left
 
@@ -60,14 +62,14 @@ def test_a_copied_run_is_replaced(tmp_path):
 def test_commit_creates_a_new_workdir_and_its_parents(tmp_path):
   workdir = tmp_path / "a" / "b" / "run"
   _commit_run(workdir, {"m.json": "[1, 2]"})
-  assert _listing(workdir) == [io.RUN_MARKER, "m.json"]
+  assert _listing(workdir) == [workdir_lib.RUN_MARKER, "m.json"]
   assert _listing(workdir.parent) == ["run"]
 
 
 def test_an_empty_existing_folder_is_used(tmp_path):
   (tmp_path / "run").mkdir()
   _commit_run(tmp_path / "run", {"a.txt": "a"})
-  assert _listing(tmp_path / "run") == [io.RUN_MARKER, "a.txt"]
+  assert _listing(tmp_path / "run") == [workdir_lib.RUN_MARKER, "a.txt"]
 
 
 def test_a_foreign_non_empty_folder_is_refused(tmp_path):
@@ -75,7 +77,7 @@ def test_a_foreign_non_empty_folder_is_refused(tmp_path):
   workdir.mkdir()
   (workdir / "thesis.tex").write_text("precious")
   with pytest.raises(UserError, match="is not empty and holds no fd_jax run.*--overwrite"):
-    io.StagedWorkdir(str(workdir))
+    workdir_lib.StagedWorkdir(str(workdir))
   assert _listing(tmp_path) == ["mine"] and _listing(workdir) == ["thesis.tex"]
 
 
@@ -83,10 +85,10 @@ def test_overwrite_moves_a_foreign_folder_aside(tmp_path, capsys):
   workdir = tmp_path / "mine"
   workdir.mkdir()
   (workdir / "thesis.tex").write_text("precious")
-  stage = io.StagedWorkdir(str(workdir), overwrite=True)
-  io.save_json(stage.file("m.json"), {})
+  stage = workdir_lib.StagedWorkdir(str(workdir), overwrite=True)
+  writers.save_json(stage.file("m.json"), {})
   stage.commit()
-  assert _listing(workdir) == [io.RUN_MARKER, "m.json"]
+  assert _listing(workdir) == [workdir_lib.RUN_MARKER, "m.json"]
   aside = stage.moved_aside
   assert os.path.basename(aside).startswith("mine.bak-")
   assert (tmp_path / os.path.basename(aside) / "thesis.tex").read_text() == "precious"
@@ -94,25 +96,26 @@ def test_overwrite_moves_a_foreign_folder_aside(tmp_path, capsys):
 
 
 def test_move_aside(tmp_path):
-  assert io.move_aside(str(tmp_path / "missing")) is None
+  assert workdir_lib.move_aside(str(tmp_path / "missing")) is None
   _commit_run(tmp_path / "run", {"a": "a"})
-  assert io.move_aside(str(tmp_path / "run")) is None  # a previous run stays (replaced later)
+  # A previous run stays (replaced later).
+  assert workdir_lib.move_aside(str(tmp_path / "run")) is None
   (tmp_path / "mine").mkdir()
   (tmp_path / "mine" / "x").write_text("x")
-  moved = io.move_aside(str(tmp_path / "mine"))
+  moved = workdir_lib.move_aside(str(tmp_path / "mine"))
   assert not (tmp_path / "mine").exists() and open(os.path.join(moved, "x")).read() == "x"
   assert sorted(_listing(tmp_path)) == sorted(["run", os.path.basename(moved)])
 
 
 def test_discard_leaves_nothing_and_keeps_the_old_run(tmp_path):
-  stage = io.StagedWorkdir(str(tmp_path / "run"))
-  io.save_json(stage.file("sub", "m.json"), {})
+  stage = workdir_lib.StagedWorkdir(str(tmp_path / "run"))
+  writers.save_json(stage.file("sub", "m.json"), {})
   stage.discard()
   stage.discard()  # twice is fine
   assert _listing(tmp_path) == []
   _commit_run(tmp_path / "kept", {"a.txt": "a"})
-  stage = io.StagedWorkdir(str(tmp_path / "kept"))
-  io.save_json(stage.file("a.txt"), "replaced?")
+  stage = workdir_lib.StagedWorkdir(str(tmp_path / "kept"))
+  writers.save_json(stage.file("a.txt"), "replaced?")
   stage.discard()
   assert _listing(tmp_path) == ["kept"]
   assert (tmp_path / "kept" / "a.txt").read_text() == "a"
@@ -121,14 +124,14 @@ def test_discard_leaves_nothing_and_keeps_the_old_run(tmp_path):
 
 
 def test_context_manager_commits_or_discards(tmp_path):
-  with io.StagedWorkdir(str(tmp_path / "ok")) as stage:
-    io.save_json(stage.file("m.json"), 1)
-  assert _listing(tmp_path / "ok") == [io.RUN_MARKER, "m.json"]
+  with workdir_lib.StagedWorkdir(str(tmp_path / "ok")) as stage:
+    writers.save_json(stage.file("m.json"), 1)
+  assert _listing(tmp_path / "ok") == [workdir_lib.RUN_MARKER, "m.json"]
   with pytest.raises(KeyboardInterrupt):
-    with io.StagedWorkdir(str(tmp_path / "ok")) as stage:
-      io.save_json(stage.file("other.json"), 2)
+    with workdir_lib.StagedWorkdir(str(tmp_path / "ok")) as stage:
+      writers.save_json(stage.file("other.json"), 2)
       raise KeyboardInterrupt
-  assert _listing(tmp_path / "ok") == [io.RUN_MARKER, "m.json"]
+  assert _listing(tmp_path / "ok") == [workdir_lib.RUN_MARKER, "m.json"]
   assert _listing(tmp_path) == ["ok"]
 
 
@@ -136,15 +139,15 @@ def test_context_manager_commits_or_discards(tmp_path):
 
 
 def test_a_second_stage_on_the_same_workdir_fails_at_once_naming_the_pid(tmp_path):
-  first = io.StagedWorkdir(str(tmp_path / "run"))
+  first = workdir_lib.StagedWorkdir(str(tmp_path / "run"))
   t = time.perf_counter()
   with pytest.raises(UserError, match=rf"in use by another run \(pid {os.getpid()}\)"):
-    io.StagedWorkdir(str(tmp_path / "run"))
+    workdir_lib.StagedWorkdir(str(tmp_path / "run"))
   assert time.perf_counter() - t < 1.0
-  other = io.StagedWorkdir(str(tmp_path / "other"))  # another workdir is independent
+  other = workdir_lib.StagedWorkdir(str(tmp_path / "other"))  # another workdir is independent
   other.discard()
   first.commit()
-  io.StagedWorkdir(str(tmp_path / "run")).discard()  # free again after the commit
+  workdir_lib.StagedWorkdir(str(tmp_path / "run")).discard()  # free again after the commit
   assert _listing(tmp_path) == ["run"]
 
 
@@ -153,8 +156,8 @@ def test_a_second_stage_on_the_same_workdir_fails_at_once_naming_the_pid(tmp_pat
 _HOLDER = textwrap.dedent("""
     import signal, sys, time
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    from fd_jax.data import io
-    stage = io.StagedWorkdir(sys.argv[1])
+    from fd_jax.data import workdir as workdir_lib
+    stage = workdir_lib.StagedWorkdir(sys.argv[1])
     with open(stage.file("views", "+10.png"), "w") as f:
       f.write("partial")
     print("ready", flush=True)
@@ -174,14 +177,14 @@ def test_concurrent_start_in_another_process_is_refused(tmp_path):
   holder = _start_holder(tmp_path / "run")
   try:
     with pytest.raises(UserError, match=rf"in use by another run \(pid {holder.pid}\)"):
-      io.StagedWorkdir(str(tmp_path / "run"))
+      workdir_lib.StagedWorkdir(str(tmp_path / "run"))
   finally:
     holder.kill()
     holder.wait()
   # The kernel dropped the dead holder's lock; its staging folder is stale and removed.
   stale = [p for p in os.listdir(tmp_path) if ".partial-" in p]
   assert len(stale) == 1
-  stage = io.StagedWorkdir(str(tmp_path / "run"))
+  stage = workdir_lib.StagedWorkdir(str(tmp_path / "run"))
   assert not os.path.exists(tmp_path / stale[0])
   stage.commit()
   assert _listing(tmp_path) == ["run"]
@@ -205,7 +208,7 @@ def test_stale_staging_of_a_killed_run_is_removed(tmp_path):
   for stale in (".run.partial-999999-abc", ".run.old-999999-def"):
     os.makedirs(tmp_path / stale / "views")
   os.makedirs(tmp_path / ".other.partial-1-x")  # another workdir's: not ours to remove
-  stage = io.StagedWorkdir(str(workdir))
+  stage = workdir_lib.StagedWorkdir(str(workdir))
   assert sorted(p for p in _listing(tmp_path) if "partial" in p or "old" in p) == sorted(
       [".other.partial-1-x", os.path.basename(stage.path)])
   stage.commit()
@@ -218,20 +221,20 @@ def test_stale_staging_of_a_killed_run_is_removed(tmp_path):
 def test_workdir_errors(tmp_path):
   (tmp_path / "file").write_text("x")
   with pytest.raises(UserError, match="not a folder"):
-    io.StagedWorkdir(str(tmp_path / "file"))
+    workdir_lib.StagedWorkdir(str(tmp_path / "file"))
   with pytest.raises(UserError, match="cannot create the workdir's parent"):
-    io.StagedWorkdir(str(tmp_path / "file" / "sub" / "run"))
+    workdir_lib.StagedWorkdir(str(tmp_path / "file" / "sub" / "run"))
   with pytest.raises(UserError, match="not a root"):
-    io.StagedWorkdir("/")
+    workdir_lib.StagedWorkdir("/")
   assert _listing(tmp_path) == ["file"]
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux /proc")
 def test_workdir_in_proc_is_a_user_error():
   with pytest.raises(UserError, match="/proc/x"):
-    io.StagedWorkdir("/proc/x")
+    workdir_lib.StagedWorkdir("/proc/x")
   with pytest.raises(UserError, match="/proc/x"):
-    io.check_writable_folder("/proc/x/y")
+    workdir_lib.check_writable_folder("/proc/x/y")
 
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
@@ -242,7 +245,7 @@ def test_unwritable_parent(tmp_path):
   parent.chmod(0o555)
   try:
     with pytest.raises(UserError, match="not writable"):
-      io.StagedWorkdir(str(parent / "run"))
+      workdir_lib.StagedWorkdir(str(parent / "run"))
     assert _listing(parent) == []
   finally:
     parent.chmod(0o755)

@@ -10,7 +10,8 @@ import os
 import cv2
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import readers
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 
 __all__ = ["StaticCaptioner", "MappingCaptioner", "OpenCVInpainter", "inpaint_arguments",
@@ -84,7 +85,7 @@ class OpenCVInpainter:
       return image.copy()
     if mask.all():  # Nothing to propagate from: a neutral grey.
       return np.full(image.shape, 0.5, np.float32)
-    out = cv2.inpaint(io_lib.to_uint8(image), mask.astype(np.uint8) * 255, self.radius, self.flag)
+    out = cv2.inpaint(writers.to_uint8(image), mask.astype(np.uint8) * 255, self.radius, self.flag)
     out = out.astype(np.float32) / 255.0
     return np.where(mask[..., None], out, image).astype(np.float32)
 
@@ -150,7 +151,7 @@ class FileDepth:
   def __init__(self, path: str, png_scale: float):
     if not path:
       raise UserError("depth.backend=file needs --config.input.depth=FILE")
-    self.depth = io_lib.load_depth(path, png_scale=png_scale)
+    self.depth = readers.load_depth(path, png_scale=png_scale)
 
   def __call__(self, image, *, rendered_depth=None, observed=None):
     del rendered_depth, observed

@@ -26,7 +26,7 @@ import re
 import numpy as np
 
 from fd_jax.completion import flash3d
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 
 __all__ = [
@@ -157,8 +157,8 @@ def save_params(path: str, flat: dict, *, source: dict | None = None) -> None:
               "shapes": {k: list(np.shape(v)) for k, v in sorted(flat.items())},
               "source": source or {}}
   arrays = {k: np.asarray(v, np.float32) for k, v in flat.items()}
-  arrays[MANIFEST_KEY] = np.array(io_lib.dumps_json(manifest))
-  with io_lib.atomic_write(path) as f:
+  arrays[MANIFEST_KEY] = np.array(writers.dumps_json(manifest))
+  with writers.atomic_write(path) as f:
     np.savez(f, **arrays)
 
 

@@ -1,4 +1,4 @@
-"""What a run writes to its workdir (all through a `fd_jax.data.io.StagedWorkdir`).
+"""What a run writes to its workdir (all through a `fd_jax.data.workdir.StagedWorkdir`).
 
   config.json          the resolved config
   caption.txt          the caption t0 that prompted every inpainting
@@ -28,7 +28,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from fd_jax.completion import masking
 from fd_jax.completion import schedule as schedule_lib
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.evaluation import metrics
 from fd_jax.splatting import camera as camera_lib
 from fd_jax.splatting import gaussians as gs
@@ -47,7 +47,7 @@ def save_scene(path: str, scene: gs.GaussianScene) -> None:
 
   Compacted in numpy: no device arrays of a new size, so nothing compiles per step."""
   keep = np.asarray(scene.valid)
-  io_lib.save_npz(path, sh_degree=scene.sh_degree,
+  writers.save_npz(path, sh_degree=scene.sh_degree,
                   **{k: np.asarray(getattr(scene, k))[keep]
                      for k in ("means", "quats", "log_scales", "opacity_logits", "sh", "valid")})
 
@@ -59,10 +59,10 @@ def _camera_entry(cam: camera_lib.Camera) -> dict:
 def write_start(stage, config, view, scene0, caption: str) -> dict:
   """config.json, caption.txt, input.png, scenes/00_input.npz; returns the cameras record
   that `write_step` extends and `write_final` saves."""
-  io_lib.save_json(stage.file("config.json"), json.loads(config.to_json_best_effort()))
-  with io_lib.atomic_write(stage.file("caption.txt"), "w") as f:
+  writers.save_json(stage.file("config.json"), json.loads(config.to_json_best_effort()))
+  with writers.atomic_write(stage.file("caption.txt"), "w") as f:
     f.write(caption + "\n")
-  io_lib.save_png(stage.file("input.png"), view.image)
+  writers.save_png(stage.file("input.png"), view.image)
   save_scene(stage.file("scenes", "00_input.npz"), scene0)
   cam = view.camera
   return {"width": cam.width, "height": cam.height,
@@ -77,9 +77,9 @@ def write_step(stage, cameras: dict, index: int, pose, cam, obs, completed, scen
   tag = step_tag(index, pose)
   files = {"render": f"steps/{tag}_render.png", "mask": f"steps/{tag}_mask.png",
            "inpainted": f"steps/{tag}_inpainted.png", "scene": f"scenes/{tag}.npz"}
-  io_lib.save_png(stage.file(files["render"]), obs.rgb)
-  io_lib.save_png(stage.file(files["mask"]), obs.hole)
-  io_lib.save_png(stage.file(files["inpainted"]), completed.image)
+  writers.save_png(stage.file(files["render"]), obs.rgb)
+  writers.save_png(stage.file(files["mask"]), obs.hole)
+  writers.save_png(stage.file(files["inpainted"]), completed.image)
   save_scene(stage.file(files["scene"]), scene)
   cameras["frames"].append({"index": index, "tag": pose.file_tag,
                             "yaw_deg": float(pose.yaw_deg),
@@ -132,12 +132,12 @@ def _turntable(stage, config, poses, renderer, scene, cam0, log) -> None:
   fmt = config.output.turntable_format
   if fmt == "mp4":
     try:
-      io_lib.save_mp4(stage.file("turntable.mp4"), frames)
+      writers.save_mp4(stage.file("turntable.mp4"), frames)
     except RuntimeError as e:
       log(f"note: {e}; writing turntable.gif instead")
       fmt = "gif"
   if fmt == "gif":
-    io_lib.save_gif(stage.file("turntable.gif"), frames)
+    writers.save_gif(stage.file("turntable.gif"), frames)
 
 
 def write_final(stage, config, view, poses, eval_poses, scene, renderer, initial_observed,
@@ -146,15 +146,15 @@ def write_final(stage, config, view, poses, eval_poses, scene, renderer, initial
   dict (per-pose entries under "angles", keyed by `Pose.key`)."""
   ply.write_ply(stage.file("scene.ply"), gs.compact(scene))
   save_scene(stage.file("scene.npz"), scene)
-  io_lib.save_json(stage.file("cameras.json"), cameras)
+  writers.save_json(stage.file("cameras.json"), cameras)
   per_angle, renders = {}, {}
   for pose in eval_poses:
     out = renderer(scene, pose.camera(view.camera))
     renders[pose] = out.rgb
-    io_lib.save_png(stage.file("views", f"{pose.file_tag}.png"), out.rgb)
+    writers.save_png(stage.file("views", f"{pose.file_tag}.png"), out.rgb)
     per_angle[pose.key] = _pose_metrics(config, out, view.ground_truth.get(pose),
                                         initial_observed[pose])
-  io_lib.save_png(stage.file("contact_sheet.png"),
+  writers.save_png(stage.file("contact_sheet.png"),
                   contact_sheet(poses, renders, view.ground_truth))
   if config.output.turntable:
     _turntable(stage, config, poses, renderer, scene, view.camera, log)

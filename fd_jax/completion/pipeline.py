@@ -11,7 +11,7 @@ Data flow (host stages at the edges, jitted stages in the middle; `fd_jax.comple
   outputs: PLY, npz, views, contact sheet, turntable, metrics (`outputs`)
 
 Everything is written to a staging folder that replaces the workdir on success
-(`fd_jax.data.io.StagedWorkdir`).
+(`fd_jax.data.workdir.StagedWorkdir`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ from fd_jax.completion.predictor import GaussianPredictor
 from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.stages import initial_scene, make_predictor
 from fd_jax.data import inputs
-from fd_jax.data import io as io_lib
+from fd_jax.data import workdir as workdir_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.progress import ProgressLog
 from fd_jax.splatting import gaussians as gs
@@ -98,7 +99,7 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None,
   `renderer`: a `Renderer` of the same render settings to reuse (its compiled
   functions carry over between runs, e.g. the scenes of an evaluation). `overwrite`: a
   non-empty workdir that holds no fd_jax run is moved aside on success instead of
-  refused (`fd_jax.data.io.StagedWorkdir`).
+  refused (`fd_jax.data.workdir.StagedWorkdir`).
   """
   validate_config(config)
   poses = schedule_lib.poses_from_config(config.schedule)
@@ -118,7 +119,7 @@ def complete(config, workdir: str, *, renderer: Renderer | None = None,
                  inpainter=make(backends.INPAINTERS, "inpaint"),
                  depth=make(backends.DEPTH_ESTIMATORS, "depth"), predict=make_predictor(config))
   timing = {"input": time.perf_counter() - t}
-  stage = io_lib.StagedWorkdir(workdir, overwrite=overwrite)
+  stage = workdir_lib.StagedWorkdir(workdir, overwrite=overwrite)
   try:
     done = _loop(config, view, hosts, poses=poses, eval_poses=eval_poses, stage=stage,
                  renderer=renderer or Renderer(config), timing=timing)
@@ -249,7 +250,7 @@ def _loop(config, view, hosts: _Hosts, *, poses, eval_poses, stage, renderer,
                                  initial_observed, cameras, log)
   result["timing_s"] = {k: round(v, 2) for k, v in timing.items()}
   result["timing_s"]["total"] = round(sum(timing.values()), 2)
-  io_lib.save_json(stage.file("metrics.json"), result)
+  writers.save_json(stage.file("metrics.json"), result)
   log(f"done in {result['timing_s']['total']:.1f}s; outputs in {stage.workdir}")
   log.save()
   return Completion(result, state.scene, scene0, view, prompt)

@@ -9,7 +9,7 @@
   Refused with a UserError naming the file: images, depth maps and working sizes under
   `MIN_SIDE_PX` a side, and a resize that changes the cropped image's aspect ratio by
   more than `MAX_ASPECT_CHANGE` (unless `input.allow_aspect_change`); depth values are
-  checked by `fd_jax.data.io.load_depth` and `validate_depth`.
+  checked by `fd_jax.data.readers.load_depth` and `validate_depth`.
   Output `InputView`: image float32 [h, w, 3] in [0, 1], depth float32 [h, w] metres
   or None, camera at the world origin (identity viewmat), ground truth
   {schedule.Pose: image [h, w, 3]} when known (the synthetic room, a dataset), and a name.
@@ -24,7 +24,7 @@ import os
 import cv2
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import readers
 from fd_jax.data import replica, synthetic
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
@@ -135,7 +135,7 @@ def _read_depth(path: str, png_scale: float, shape):
   """The validated depth file at `path` matching an image of `shape`, or None if no path."""
   if not path:
     return None
-  return validate_depth(io_lib.load_depth(path, png_scale=png_scale), shape, f"depth {path}")
+  return validate_depth(readers.load_depth(path, png_scale=png_scale), shape, f"depth {path}")
 
 
 def preprocess(image, depth, cam: camera_lib.Camera, *, crop_multiple: int, width: int,
@@ -215,7 +215,7 @@ def _dataset_input(cfg, poses) -> InputView:
   if not os.path.isfile(paths["input"]):
     raise UserError(f"scene {scene!r} not found: no {paths['input']}; scenes here: "
                     f"{', '.join(scenes)}")
-  image = io_lib.load_image(paths["input"])
+  image = readers.load_image(paths["input"])
   h, w = image.shape[:2]
   check_image_size(image.shape, f"input image {paths['input']}")
   check_aspect_change((w, h), cfg, f"input image {paths['input']}")
@@ -239,7 +239,7 @@ def _dataset_input(cfg, poses) -> InputView:
       path = paths["gt"][pose.yaw_deg]
       if not os.path.isfile(path):
         raise UserError(f"ground-truth view missing: {path}")
-      gt = io_lib.load_image(path)
+      gt = readers.load_image(path)
       if gt.shape != image.shape:
         raise UserError(f"ground-truth view {path} is {gt.shape[1]}x{gt.shape[0]} but the "
                         f"input is {w}x{h}; they must match")
@@ -260,7 +260,7 @@ def load_input(cfg, poses) -> InputView:
     if cfg.depth:
       raise UserError("input.depth was given without input.image")
     return _synthetic_input(cfg, poses)
-  image = io_lib.load_image(cfg.image)
+  image = readers.load_image(cfg.image)
   h, w = image.shape[:2]
   check_image_size(image.shape, f"input image {cfg.image}")
   check_aspect_change((w, h), cfg, f"input image {cfg.image}")

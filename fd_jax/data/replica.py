@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
@@ -72,8 +72,8 @@ def scenes(root: str) -> list[str]:
 def _save_jpeg(path: str, image: np.ndarray) -> None:
   from PIL import Image  # pylint: disable=g-import-not-at-top
   os.makedirs(os.path.dirname(path), exist_ok=True)
-  with io_lib.atomic_write(path) as f:
-    Image.fromarray(io_lib.to_uint8(image)).save(f, format="JPEG", quality=95)
+  with writers.atomic_write(path) as f:
+    Image.fromarray(writers.to_uint8(image)).save(f, format="JPEG", quality=95)
 
 
 def suite_camera(width: int, height: int):
@@ -114,12 +114,12 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
     p = paths(root, s)
     image, depth = synthetic.render_view(room, cam, supersample=supersample)
     os.makedirs(os.path.dirname(p["depth"]), exist_ok=True)
-    with io_lib.atomic_write(p["depth"]) as f:
+    with writers.atomic_write(p["depth"]) as f:
       np.save(f, depth)
     for a, path in p["gt"].items():
       _save_jpeg(path, synthetic.render_view(room, camera_lib.rotate_yaw(cam, a),
                                              supersample=supersample)[0])
     _save_jpeg(p["input"], image)  # last: the scene is listed once it is complete
   os.makedirs(os.path.join(root, "input"), exist_ok=True)
-  io_lib.save_json(captions_file, captions)
+  writers.save_json(captions_file, captions)
   return ids

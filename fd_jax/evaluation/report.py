@@ -19,7 +19,7 @@ import io
 import json
 import os
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.data import replica
 from fd_jax.evaluation import layout
 from fd_jax.evaluation import records as records_lib
@@ -166,6 +166,6 @@ def write_report(workdir: str, table: dict, *, extractor: str | None = "inceptio
   """Writes W/report.html (see the module doc); returns its path."""
   path = os.path.join(workdir, "report.html")
   text = to_html(workdir, table, extractor=extractor)
-  with io_lib.atomic_write(path, "w") as f:
+  with writers.atomic_write(path, "w") as f:
     f.write(text)
   return path

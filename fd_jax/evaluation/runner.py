@@ -39,7 +39,9 @@ from fd_jax import backends
 from fd_jax.completion import masking, pipeline, reproject, stages
 from fd_jax.completion.renderer import Renderer
 from fd_jax.data import inputs, replica
-from fd_jax.data import io as io_lib
+from fd_jax.data import readers
+from fd_jax.data import workdir as workdir_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.progress import ProgressLog
 from fd_jax.evaluation import metrics
@@ -230,14 +232,14 @@ class SceneEvaluator:
     """Ground-truth views [angles, H, W, 3] of a scene (cached for the last scene)."""
     if scene not in self._truth:
       p = replica.paths(self.root, scene)
-      self._truth = {scene: np.stack([io_lib.load_image(p["gt"][a]) for a in self.angles])}
+      self._truth = {scene: np.stack([readers.load_image(p["gt"][a]) for a in self.angles])}
     return self._truth[scene]
 
   def _save_truth_features(self, scene):
     for name, extract in self.extractors.items():
       path = feature_path(self.workdir, name, "_gt", scene)
       if not os.path.isfile(path):
-        io_lib.save_npz(path, features=extract(self.truth(scene)),
+        writers.save_npz(path, features=extract(self.truth(scene)),
                         angles=np.asarray(self.angles))
 
   # -- methods ------------------------------------------------------------------------
@@ -283,7 +285,7 @@ class SceneEvaluator:
       final = None
     inpainter = None
     if method.kind == "warp_homography":  # I0 at its own resolution, warped exactly
-      native = io_lib.load_image(replica.paths(self.root, scene)["input"])
+      native = readers.load_image(replica.paths(self.root, scene)["input"])
       cam_native = inputs.dataset_camera(cfg.input, native.shape[1], native.shape[0])
     if method.kind in ("warp_inpaint_2d", "warp_homography"):
       inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend,
@@ -319,13 +321,13 @@ class SceneEvaluator:
     if final is not None:
       record["pipeline_timing_s"] = done.metrics["timing_s"]
     for a, image in zip(self.angles, images):
-      io_lib.save_png(result_path(self.workdir, method.name, a, scene), image)
+      writers.save_png(result_path(self.workdir, method.name, a, scene), image)
     for name, extract in self.extractors.items():
-      io_lib.save_npz(feature_path(self.workdir, name, method.name, scene),
+      writers.save_npz(feature_path(self.workdir, name, method.name, scene),
                       features=extract(images), angles=np.asarray(self.angles))
     self._save_truth_features(scene)
     record["timing_s"] = round(time.perf_counter() - t0, 2)
-    io_lib.save_json(rec_path, record)
+    writers.save_json(rec_path, record)
     self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
              + " ".join(_fmt_db(record["angles"][angle_key(a)]["psnr"]) for a in self.angles))
     return record
@@ -418,12 +420,12 @@ def run(config, workdir: str) -> dict | None:
   log = ProgressLog(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"))
 
   extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
-  io_lib.check_writable_folder(workdir)
+  workdir_lib.check_writable_folder(workdir)
   os.makedirs(workdir, exist_ok=True)
-  io_lib.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
+  writers.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
                    json.loads(config.to_json_best_effort()))
   # Every shard writes the same list: the merger checks that each scene has a record.
-  io_lib.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
+  writers.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
   evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip, log=log)

@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout
@@ -186,14 +186,14 @@ def plot(table: dict, path: str) -> None:
     d.line([lx, ly + 7, lx + 24, ly + 7], fill=colour, width=3)
     d.text((lx + 30, ly), m, fill="black")
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  with io_lib.atomic_write(path) as f:
+  with writers.atomic_write(path) as f:
     img.save(f, format="PNG")
 
 
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
   """table.json, table.md, plot.png and report.html in `workdir`."""
-  io_lib.save_json(os.path.join(workdir, "table.json"), table)
-  with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
+  writers.save_json(os.path.join(workdir, "table.json"), table)
+  with writers.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
     f.write(to_markdown(table, extractor=extractor))
   plot(table, os.path.join(workdir, "plot.png"))
   report.write_report(workdir, table, extractor=extractor)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import base64
 import os
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.viewer import run as run_lib
 from fd_jax.viewer import scene as scene_lib
 
@@ -53,8 +53,8 @@ def export(run: run_lib.Run, out_dir: str, *, background=(0.0, 0.0, 0.0),
   os.makedirs(out_dir, exist_ok=True)
   index = os.path.join(out_dir, "index.html")
   scene_file = os.path.join(out_dir, "scene.viser")
-  with io_lib.atomic_write(scene_file) as f:
+  with writers.atomic_write(scene_file) as f:
     f.write(data)
-  with io_lib.atomic_write(index, "w") as f:
+  with writers.atomic_write(index, "w") as f:
     f.write(html[:head_end] + inject + html[head_end:])
   return [index, scene_file]

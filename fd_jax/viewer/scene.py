@@ -72,11 +72,11 @@ def camera_pose(camera: camera_lib.Camera):
 
 
 def _frame_image(frame: run_lib.Frame, kind: str):
-  from fd_jax.data import io as io_lib  # pylint: disable=g-import-not-at-top
+  from fd_jax.data import readers  # pylint: disable=g-import-not-at-top
   path = frame.images.get("image" if frame.index == 0 else kind)
   if path is None:
     return None
-  image = np.asarray(io_lib.load_image(path), np.float32)
+  image = np.asarray(readers.load_image(path), np.float32)
   if image.ndim == 2:
     image = np.repeat(image[..., None], 3, -1)
   return (np.clip(image[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
