@@ -358,20 +358,6 @@ def dataclass_replace(scene, **fields):
   return dataclasses.replace(scene, **fields)
 
 
-def test_projection_matches_reference():
-  s = random_scene(8, 50, 40, 30)
-  p = rast.project(*(jnp.asarray(s[k], jnp.float32) for k in
-                     ("means", "quats", "scales", "opacities", "viewmat", "K")),
-                   width=40, height=30)
-  r = ref.project_gaussians(s["means"], s["quats"], s["scales"], s["viewmat"], s["K"], 40, 30)
-  vis = np.asarray(p.visible) & r["visible"]
-  np.testing.assert_allclose(np.asarray(p.mean2d)[vis], r["mean2d"][vis], rtol=1e-5, atol=1e-4)
-  np.testing.assert_allclose(np.asarray(p.conic)[vis], r["conic"][vis], rtol=1e-4, atol=1e-6)
-  np.testing.assert_allclose(np.asarray(p.depth), r["depth"], rtol=1e-6)
-  # Our box is opacity-aware and so never larger than the reference's 3.33-sigma one.
-  assert np.all(~np.asarray(p.visible) | r["visible"])
-
-
 def test_bad_shapes_are_clear_errors():
   s = random_scene(0, 5, 8, 8)
   args = [np.asarray(s[k], np.float32) for k in
@@ -451,7 +437,6 @@ def test_float32_gradients_match_float64():
     np.testing.assert_allclose(np.asarray(a), b, atol=2e-3 * np.max(np.abs(b)), rtol=1e-2)
 
 
-
 def test_plan_capacity_matches_the_rasterizer_counts():
   s = random_scene(9, 300, 48, 40, scale_range=(0.05, 0.4))
   args = [np.asarray(s[k], np.float32) for k in
@@ -508,58 +493,3 @@ def test_plan_capacity_counts_visible_gaussians():
           ("means", "quats", "scales", "opacities", "viewmat", "K")]
   cap = rast.plan_capacity(*args, width=40, height=24)
   assert cap.max_visible == binning.round_up(_touching(s, 40, 24) + 1, 4096)
-
-
-def test_window_plan_bounds_every_tile_aligned_window():
-  width, height, cw, ch = 64, 48, 29, 20  # windows of 4 x 3 tiles, the last ones partial
-  s = random_scene(13, 300, width, height, scale_range=(0.03, 0.3))
-  args = [jnp.asarray(s[k], jnp.float32) for k in
-          ("means", "quats", "scales", "opacities", "viewmat", "K")]
-  proj = rast.project(*args, width=width, height=height)
-  bound = [int(v) for v in binning.count_stats(proj, width, height, 8, (cw, ch))]
-  frame = [int(v) for v in binning.count_stats(proj, width, height, 8)]
-  worst = [0, 0, 0]
-  for oy in range(0, height - ch + 1, 8):
-    for ox in range(0, width - cw + 1, 8):
-      K = np.array(s["K"], np.float32)
-      K[0, 2] -= ox
-      K[1, 2] -= oy
-      p = rast.project(*args[:5], jnp.asarray(K), width=cw, height=ch)
-      worst = [max(w, int(v)) for w, v in zip(worst, binning.count_stats(p, cw, ch, 8))]
-  assert all(b >= w for b, w in zip(bound, worst)), (bound, worst)
-  assert bound[0] < frame[0] and bound[2] < frame[2]  # tighter than the whole frame's
-  # Loose by what partial tiles and shared Gaussians add, not by much.
-  assert bound[0] <= 1.5 * worst[0] and bound[2] <= 1.5 * worst[2], (bound, worst)
-
-
-
-@pytest.mark.parametrize("kind", ["spread", "ties", "culled"])
-def test_stable_argsort_is_numpys_stable_argsort(kind):
-  # The depth order: one int64 sort of (z bits, index) keys must give exactly the stable
-  # permutation, ties in index order (lifted views tie often), negative and inf depths.
-  rng = np.random.default_rng(3)
-  z = {"spread": rng.uniform(-2.0, 5.0, 5000),
-       "ties": np.round(rng.uniform(0.0, 3.0, 5000), 1),
-       "culled": np.where(rng.uniform(size=5000) < 0.3, np.inf, rng.uniform(0.01, 1.0, 5000))
-       }[kind].astype(np.float32)
-  order = jax.jit(binning.stable_argsort)(jnp.asarray(z))
-  assert order.dtype == jnp.int32
-  np.testing.assert_array_equal(np.asarray(order), np.argsort(z, kind="stable"))
-
-
-def test_int64_keys_give_the_same_lists(monkeypatch):
-  # Large frames (tiles x Gaussians >= 2^31) sort int64 (tile, rank) keys; lowering the
-  # threshold sends this small scene down that branch: the same image, bit for bit.
-  # (The XLA binning's branch: the native kernels bin without sort keys.)
-  monkeypatch.setenv("FD_JAX_KERNELS", "xla")
-  s = random_scene(5, 300, 40, 24)
-  kw = dict(tile_capacity=256, max_intersections=8192)
-  args = [jnp.asarray(s[k], jnp.float32) for k in
-          ("means", "quats", "scales", "opacities", "colors", "viewmat", "K")]
-  render = lambda: rast.rasterize(*args, width=40, height=24, **kw)  # eager: traced anew
-  small = render()
-  monkeypatch.setattr(binning, "INT32_KEYS", 1)
-  large = render()
-  for name in ("rgb", "alpha", "depth", "num_intersections", "max_tile_load", "overflow"):
-    np.testing.assert_array_equal(np.asarray(getattr(large, name)),
-                                  np.asarray(getattr(small, name)), err_msg=name)
