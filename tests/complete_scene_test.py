@@ -21,7 +21,7 @@ import strict_json
 from configs import default
 from fd_jax import cli
 from fd_jax.completion import pipeline
-from fd_jax.data import io
+from fd_jax.data import workdir as workdir_lib
 from fd_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -68,7 +68,7 @@ def test_smoke_run_writes_every_output(smoke_run):
 @pytest.mark.slow
 def test_smoke_run_writes_strict_json_and_h264(smoke_run):
   docs = strict_json.all_json(str(smoke_run))
-  assert {"config.json", "metrics.json", io.RUN_MARKER} <= set(docs)
+  assert {"config.json", "metrics.json", workdir_lib.RUN_MARKER} <= set(docs)
   assert all(abs(x) < 1e300 for d in docs.values() for x in strict_json.numbers(d))
   # Pose 0 has no hole: its psnr_hole is null, not NaN.
   assert docs["metrics.json"]["angles"]["0"]["psnr_hole"] is None

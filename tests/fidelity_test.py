@@ -27,7 +27,7 @@ import fidelity_bench  # pylint: disable=wrong-import-position
 from configs import default  # pylint: disable=wrong-import-position
 from fd_jax.completion import pipeline, stages  # pylint: disable=wrong-import-position
 from fd_jax.completion import schedule  # pylint: disable=wrong-import-position
-from fd_jax.data import inputs, io  # pylint: disable=wrong-import-position
+from fd_jax.data import inputs, writers  # pylint: disable=wrong-import-position
 
 PIPELINE_PHOTO = "chelsea"  # 451x300: the cheapest full run; the rest are the benchmark's
 
@@ -35,7 +35,7 @@ PIPELINE_PHOTO = "chelsea"  # 451x300: the cheapest full run; the rest are the b
 def _config(tmp_path, name):
   image = fidelity_bench.photo(name)
   path = str(tmp_path / f"{name}.png")
-  io.save_png(path, image)
+  writers.save_png(path, image)
   c = default.get_config()  # the photo's own size: width = height = 0
   c.input.image, c.input.hfov_deg = path, 70.0
   c.output.turntable = False

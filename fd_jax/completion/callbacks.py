@@ -22,7 +22,7 @@ import numpy as np
 from fd_jax.completion import events as ev
 from fd_jax.completion import hosts as hosts_lib
 from fd_jax.completion import outputs
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.progress import ProgressLog
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import native
@@ -62,7 +62,7 @@ class Timer:
 
 
 class OutputWriter:
-  """Writes the run into `stage` (a `fd_jax.data.io.StagedWorkdir`); adds its own time to
+  """Writes the run into `stage` (a `fd_jax.data.workdir.StagedWorkdir`); adds its own time to
   `timing["outputs"]`; `log` takes the final per-pose lines and notes."""
 
   def __init__(self, stage, config, renderer, log, timing: dict):
@@ -100,7 +100,7 @@ class OutputWriter:
                                      self.initial_observed, self.cameras, self.log)
       result["timing_s"] = timing_seconds(self.timing)
       result["rasterizer"] = native.describe()  # which path the renders ran (native / XLA)
-      io_lib.save_json(self.stage.file("metrics.json"), result)
+      writers.save_json(self.stage.file("metrics.json"), result)
       self.metrics = result
 
 

@@ -13,7 +13,7 @@ Data flow (host stages at the edges, jitted stages in the middle; `fd_jax.comple
 registries (`hosts`), bounds the scene's capacity (`capacity`) and runs the loop, which
 reports every stage output as an event (`events`) to the callbacks: timing, outputs and
 the log (`callbacks`), then the caller's. Outputs go to a staging folder that replaces
-the workdir on success (`fd_jax.data.io.StagedWorkdir`).
+the workdir on success (`fd_jax.data.workdir.StagedWorkdir`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from fd_jax.completion.renderer import Renderer
 from fd_jax.completion.stages import initial_scene, make_predictor
 from fd_jax.completion.validation import validate_config
 from fd_jax.data import inputs
-from fd_jax.data import io as io_lib
+from fd_jax.data import workdir as workdir_lib
 from fd_jax.errors import UserError  # pylint: disable=unused-import  (as pipeline.UserError)
 from fd_jax.splatting import gaussians as gs
 
@@ -71,7 +71,7 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
   `Renderer` of the same render settings to reuse (its compiled functions carry over
   between runs, e.g. the scenes of an evaluation). `overwrite`: a non-empty workdir that
   holds no fd_jax run is moved aside on success instead of refused
-  (`fd_jax.data.io.StagedWorkdir`).
+  (`fd_jax.data.workdir.StagedWorkdir`).
   """
   validate_config(config, hosts)
   validation.check_callbacks(callbacks)
@@ -84,7 +84,7 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
   validation.check_input_depth(config, view, eval_poses)
   given = hosts.given() if hosts is not None else ()
   hosts = hosts_lib.resolve(config, hosts)
-  stage = io_lib.StagedWorkdir(workdir, overwrite=overwrite)
+  stage = workdir_lib.StagedWorkdir(workdir, overwrite=overwrite)
   try:
     renderer = renderer or Renderer(config)
     writer, built_in = callbacks_lib.built_in(stage, config, renderer, timer)

@@ -42,7 +42,7 @@ import os
 import numpy as np
 from PIL import Image
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
 
@@ -282,7 +282,7 @@ def write_transforms(path: str, cameras, *, file_paths=None) -> None:
                  fl_y=float(cam.fy), cx=float(cam.cx), cy=float(cam.cy), w=int(cam.width),
                  h=int(cam.height))
     frames.append(frame)
-  io_lib.save_json(path, {"camera_model": "OPENCV", "frames": frames})
+  writers.save_json(path, {"camera_model": "OPENCV", "frames": frames})
 
 
 def write_camera_path(path: str, cameras, *, fps: float) -> None:
@@ -309,7 +309,7 @@ def write_camera_path(path: str, cameras, *, fps: float) -> None:
   keyframes = [{"matrix": f["camera_to_world"], "fov": f["fov"], "aspect": f["aspect"],
                 "override_transition_enabled": False, "override_transition_sec": None}
                for f in frames]
-  io_lib.save_json(path, {
+  writers.save_json(path, {
       "default_fov": frames[0]["fov"], "default_transition_sec": 1.0 / float(fps),
       "keyframes": keyframes, "camera_type": "perspective", "render_height": height,
       "render_width": width, "fps": float(fps), "seconds": len(frames) / float(fps),

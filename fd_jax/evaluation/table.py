@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout
@@ -190,15 +190,15 @@ def plot(table: dict, path: str, *, labels: dict | None = None) -> None:
     d.line([lx, ly + 7, lx + 24, ly + 7], fill=colour, width=3)
     d.text((lx + 30, ly), row_name(m, labels), fill="black")
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  with io_lib.atomic_write(path) as f:
+  with writers.atomic_write(path) as f:
     img.save(f, format="PNG")
 
 
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
   """table.json, table.md, plot.png and report.html in `workdir`."""
-  io_lib.save_json(os.path.join(workdir, "table.json"), table)
+  writers.save_json(os.path.join(workdir, "table.json"), table)
   labels = method_labels(load_records(workdir, list(table)))
-  with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
+  with writers.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
     f.write(to_markdown(table, extractor=extractor, labels=labels))
   plot(table, os.path.join(workdir, "plot.png"), labels=labels)
   report.write_report(workdir, table, extractor=extractor)
