@@ -87,6 +87,24 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.schedule.preset = ""
   # Metres to move back after the yaw poses (the published 'backward' pose); 0 = none.
   c.schedule.backward = 0.0
+  # A camera path of named moves (fd_jax.completion.paths), e.g.
+  # "backward:0.5:3,turn_left:30:3" (move:amount:steps; metres or degrees; chained, each
+  # in the current camera's frame). Replaces angles / preset / backward when set.
+  c.schedule.path = ""
+  # The point an `orbit` move turns about, metres ahead on the optical axis; 0 = I0's
+  # median depth (depth.constant when I0 has no depth).
+  c.schedule.orbit_pivot_m = 0.0
+  # A Nerfstudio transforms.json or camera_path.json (camera-to-world, OpenGL axes;
+  # fd_jax.data.trajectory) whose cameras are visited in order; replaces angles / preset /
+  # backward / path. Only the poses are used (the run keeps I0's intrinsics).
+  c.schedule.trajectory = ""
+  # The file's world: "i0" = I0's camera frame (what a run's transforms.json holds);
+  # "first" = its first camera is I0 (that camera is not visited again).
+  c.schedule.trajectory_frame = "i0"
+  # Warn at a step whose rendered depth is below this many metres over more than
+  # `inside_warning_fraction` of the covered view: the camera sits inside geometry.
+  c.schedule.inside_warning_depth_m = 0.05
+  c.schedule.inside_warning_fraction = 0.5
 
   c.mask = ml_collections.ConfigDict()
   c.mask.alpha_threshold = 0.5  # Observed where the rendered alpha exceeds this.

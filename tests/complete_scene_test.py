@@ -135,6 +135,12 @@ BAD_INPUT = {
                        "the image's aspect, or input.allow_aspect_change=True",
     "foreign_workdir": "workdir {tmp}/out is not empty and holds no fd_jax run (no "
                        ".fd_jax_run.json); choose a new or empty folder, or pass --overwrite",
+    "unknown_move": "schedule.path entry 2 'sideways:1:2': unknown move 'sideways'; use one "
+                    "of forward, backward",
+    "move_without_steps": "schedule.path entry 1 'forward:0.5': missing a number of steps; "
+                          "write 'forward:AMOUNT:STEPS' (amount in metres)",
+    "non_rigid_trajectory": "{tmp}/t.json frame 1: transform_matrix is not rigid",
+    "non_finite_trajectory": "{tmp}/t.json frame 0: transform_matrix has NaN or infinite entries; give finite numbers",
 }
 
 
@@ -194,6 +200,19 @@ def _bad_case(tmp_path, case):
   elif case == "foreign_workdir":
     workdir.mkdir()
     (workdir / "notes.txt").write_text("mine")
+  elif case == "unknown_move":
+    args["schedule.path"] = "backward:0.2:1,sideways:1:2"
+  elif case == "move_without_steps":
+    args["schedule.path"] = "forward:0.5"
+  elif case in ("non_rigid_trajectory", "non_finite_trajectory"):
+    bad = np.eye(4)
+    if case == "non_rigid_trajectory":
+      bad[0, 0] = 2.0  # a scale, not a rotation
+    frames = [np.eye(4), bad] if case == "non_rigid_trajectory" else [np.full((4, 4), np.nan)]
+    (tmp_path / "t.json").write_text(json.dumps({  # NaN as Python's json writes it
+        "fl_x": 50, "fl_y": 50, "cx": 32, "cy": 24, "w": 64, "h": 48,
+        "frames": [{"transform_matrix": f.tolist()} for f in frames]}))
+    args["schedule.trajectory"] = str(tmp_path / "t.json")
   return args, workdir
 
 

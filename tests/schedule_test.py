@@ -1,6 +1,7 @@
 """Tests for fd_jax.completion.schedule: presets, poses from the config, keys and pose cameras."""
 
 import math
+import re
 import types
 
 import numpy as np
@@ -329,3 +330,72 @@ def test_check_poses():
                      ([Pose.pitch(5.0), Pose.pitch(5.0)], "repeat")):
     with pytest.raises(UserError, match=match):
       schedule.check_poses(bad)
+
+
+# --- camera paths and trajectory files as schedules -----------------------------------
+
+
+def _path_cfg(**fields):
+  c = default.get_config("smoke").schedule
+  for k, v in fields.items():
+    setattr(c, k, v)
+  return c
+
+
+def test_a_path_replaces_the_angles_with_its_steps():
+  poses = schedule.poses_from_config(_path_cfg(path="backward:0.5:2,turn_left:30:3"))
+  assert len(poses) == 5
+  np.testing.assert_allclose(poses[1].translation, (0.0, 0.0, -0.5), atol=1e-12)
+  assert poses[1].is_pure_rotation is False
+  np.testing.assert_allclose(poses[-1].translation, (0.0, 0.0, -0.5), atol=1e-12)
+  want = Rotation.from_euler("y", -30, degrees=True).as_matrix()  # turn_left: toward -x
+  np.testing.assert_allclose(np.asarray(poses[-1].rotation), want, atol=1e-12)
+  assert [p.key for p in poses][:2] == ["ypr+0+0+0_xyz+0+0-0.25", "ypr+0+0+0_xyz+0+0-0.5"]
+
+
+def test_an_orbit_needs_the_pivot_and_takes_i0s_median_depth():
+  cfg = _path_cfg(path="orbit:20:2")
+  assert schedule.needs_pivot(cfg)
+  assert not schedule.needs_pivot(_path_cfg(path="orbit:20:2", orbit_pivot_m=3.0))
+  assert not schedule.needs_pivot(_path_cfg(path="forward:0.2:1"))
+  depth = np.full((4, 5), 2.0, np.float32)
+  depth[0] = np.nan
+  assert schedule.pivot_depth(cfg, depth, default=9.0) == 2.0
+  assert schedule.pivot_depth(cfg, None, default=9.0) == 9.0
+  assert schedule.pivot_depth(_path_cfg(orbit_pivot_m=3.0), depth, default=9.0) == 3.0
+  end = schedule.poses_from_config(cfg, pivot=2.0)[-1]
+  a = math.radians(20.0)  # the pivot 2 m ahead stays on the optical axis
+  np.testing.assert_allclose(end.translation, (2 * math.sin(a), 0, 2 * (1 - math.cos(a))),
+                             atol=1e-12)
+
+
+def test_a_trajectory_file_replays_the_poses_it_was_written_from(tmp_path):
+  from fd_jax.data import trajectory  # pylint: disable=g-import-not-at-top
+  poses = schedule.poses_from_config(_path_cfg(path="right:0.2:2,look_up:10:1"))
+  records = [trajectory.CameraRecord(np.asarray(p.matrix, np.float64), 50.0, 50.0, 32.0,
+                                     24.0, 64, 48) for p in poses]
+  path = str(tmp_path / "transforms.json")
+  trajectory.write_transforms(path, records)
+  replay = schedule.poses_from_config(_path_cfg(trajectory=path))
+  assert [p.key for p in replay] == [p.key for p in poses]
+  for a, b in zip(replay, poses):
+    np.testing.assert_allclose(a.matrix, b.matrix, atol=1e-12)
+  # Relative to its first camera: that camera is I0, the others follow from it.
+  first = schedule.poses_from_config(_path_cfg(trajectory=path, trajectory_frame="first"))
+  assert len(first) == 2
+  np.testing.assert_allclose(first[0].translation, (0.1, 0.0, 0.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("fields,match", [
+    (dict(path="sideways:1:2"), "schedule.path entry 1 'sideways:1:2': unknown move 'sideways'"),
+    (dict(path="forward:0.5"), "entry 1 'forward:0.5': missing a number of steps; write "
+                               "'forward:AMOUNT:STEPS'"),
+    (dict(path="forward:0.2:1,backward:0.2:1,forward:0.2:1"),
+     "camera 2 repeats camera 0"),
+    (dict(path="forward:0.2:1", trajectory="x.json"), "both set; give one camera path"),
+    (dict(trajectory="/nonexistent/t.json"), "/nonexistent/t.json"),
+    (dict(trajectory="t.json", trajectory_frame="world"), "trajectory_frame 'world' is unknown"),
+])
+def test_path_and_trajectory_errors_name_the_entry(fields, match):
+  with pytest.raises(UserError, match=re.escape(match)):
+    schedule.poses_from_config(_path_cfg(**fields))

@@ -28,7 +28,7 @@ from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import native
 
 __all__ = ["STAGES", "ENDS", "Timer", "timing_seconds", "OutputWriter", "ProgressLogger",
-           "built_in"]
+           "inside_fraction", "built_in"]
 
 STAGES = ("input", "caption", "predict", "render", "inpaint", "merge", "optimise", "outputs")
 ENDS = {ev.RunStarted: "input", ev.Captioned: "caption", ev.Predicted: "predict",
@@ -137,6 +137,11 @@ class ProgressLogger:
       log(f"step {i}/{self.total} pose {event.pose.file_tag}: coverage "
           f"{100 * float(np.mean(obs.observed)):.1f}%, re-projected I0 into "
           f"{100 * float(np.mean(obs.reprojected)):.1f}% ({log.eta(i - 1, self.total)})")
+      near = inside_fraction(obs, depth_m=float(c.schedule.inside_warning_depth_m))
+      if near > float(c.schedule.inside_warning_fraction):
+        log(f"warning: step {i} pose {event.pose.key}: the camera sits inside geometry "
+            f"({100 * near:.0f}% of the view is rendered nearer than "
+            f"{c.schedule.inside_warning_depth_m:g} m); move the path away from surfaces")
     elif isinstance(event, ev.Completed) and event.completed.depth_fit:
       s, b = event.completed.depth_fit
       log(f"    depth aligned: scale {s:.4f} shift {b:+.4f}")
@@ -149,6 +154,12 @@ class ProgressLogger:
     elif isinstance(event, ev.Finished):
       log(f"done in {timing_seconds(self.timing)['total']:.1f}s; outputs in {self.workdir}")
       log.save()
+
+
+def inside_fraction(obs, *, depth_m: float) -> float:
+  """The share of the view's pixels covered by the scene nearer than `depth_m` metres
+  (an `Observation`'s depth where observed): near 1 when the camera sits inside geometry."""
+  return float(np.mean(np.asarray(obs.observed) & (np.asarray(obs.depth) < depth_m)))
 
 
 def built_in(stage, config, renderer, timer: Timer) -> tuple[OutputWriter, tuple]:

@@ -75,12 +75,9 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
   """
   validate_config(config, hosts)
   validation.check_callbacks(callbacks)
-  poses = (schedule_lib.poses_from_config(config.schedule) if poses is None
-           else schedule_lib.check_poses(poses))
-  eval_poses = schedule_lib.evaluation_poses(poses,
-                                             backward_m=float(config.output.eval_backward))
   timer = callbacks_lib.Timer()
-  view = inputs.load_input(config.input, eval_poses)
+  poses, eval_poses, view = schedule_lib.plan(
+      config, poses, lambda eval_poses: inputs.load_input(config.input, eval_poses))
   validation.check_input_depth(config, view, eval_poses)
   given = hosts.given() if hosts is not None else ()
   hosts = hosts_lib.resolve(config, hosts)

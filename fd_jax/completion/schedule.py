@@ -50,7 +50,8 @@ import numpy as np
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["Pose", "PRESETS", "poses_from_config", "check_poses", "evaluation_poses"]
+__all__ = ["Pose", "PRESETS", "poses_from_config", "needs_pivot", "pivot_depth", "plan",
+           "check_poses", "evaluation_poses"]
 
 PRESETS = {
     "outward10": (10.0, -10.0, 20.0, -20.0, 30.0, -30.0),
@@ -253,8 +254,72 @@ class Pose:
     return dataclasses.replace(cam0, viewmat=jnp.asarray(m, jnp.float32) @ cam0.viewmat)
 
 
-def poses_from_config(schedule_cfg) -> list[Pose]:
-  """The visited poses: `angles` (or the named `preset`), then the backward pose if any."""
+def _trajectory_poses(schedule_cfg) -> list[Pose]:
+  """The cameras of `schedule.trajectory` as poses in I0's frame (module docstring)."""
+  from fd_jax.data import trajectory  # pylint: disable=g-import-not-at-top
+  frame = schedule_cfg.trajectory_frame
+  if frame not in ("i0", "first"):
+    raise UserError(f"schedule.trajectory_frame {frame!r} is unknown; use i0 (the file's "
+                    "world is I0's camera frame) or first (its first camera is I0)")
+  records = trajectory.read_trajectory(schedule_cfg.trajectory)
+  if frame == "first":
+    records = trajectory.relative_to(records, records[0])[1:]
+    if not records:
+      raise UserError(f"schedule.trajectory {schedule_cfg.trajectory} holds one camera, which "
+                      "trajectory_frame=first makes I0: give at least two")
+  return _distinct([Pose.from_matrix(r.c2w) for r in records],
+                   f"schedule.trajectory {schedule_cfg.trajectory}")
+
+
+def _distinct(poses, what: str) -> list[Pose]:
+  keys = [p.key for p in poses]
+  for i, k in enumerate(keys):
+    if k in keys[:i]:
+      raise UserError(f"{what}: camera {i} repeats camera {keys.index(k)} (pose {k}); "
+                      "visit each pose once")
+  return poses
+
+
+def needs_pivot(schedule_cfg) -> bool:
+  """Whether the schedule's poses depend on the scene's depth (an `orbit` about I0's
+  median depth)."""
+  if schedule_cfg.trajectory or not schedule_cfg.path:
+    return False
+  from fd_jax.completion import paths  # pylint: disable=g-import-not-at-top
+  return (not float(schedule_cfg.orbit_pivot_m) > 0
+          and any(m.name == "orbit" for m in paths.parse_path(schedule_cfg.path,
+                                                               what="schedule.path")))
+
+
+def pivot_depth(schedule_cfg, depth, *, default: float) -> float:
+  """The orbit pivot: `orbit_pivot_m`, else the median of I0's valid depth [H, W] (metres),
+  else `default` (depth.constant) when I0 has none."""
+  if float(schedule_cfg.orbit_pivot_m) > 0:
+    return float(schedule_cfg.orbit_pivot_m)
+  if depth is not None:
+    valid = np.asarray(depth)[np.isfinite(depth) & (np.asarray(depth) > 0)]
+    if valid.size:
+      return float(np.median(valid))
+  return float(default)
+
+
+def poses_from_config(schedule_cfg, *, pivot: float | None = None) -> list[Pose]:
+  """The visited poses: `trajectory`'s cameras, or `path`'s steps, or `angles` (or the
+  named `preset`) then the backward pose if any. `pivot`: the orbit pivot in metres
+  (`pivot_depth`); without it a path that needs one is only checked (poses about 1 m)."""
+  if schedule_cfg.trajectory and schedule_cfg.path:
+    raise UserError("schedule.trajectory and schedule.path are both set; give one camera "
+                    "path")
+  if schedule_cfg.trajectory:
+    return _trajectory_poses(schedule_cfg)
+  if schedule_cfg.path:
+    from fd_jax.completion import paths  # pylint: disable=g-import-not-at-top
+    moves = paths.parse_path(schedule_cfg.path, what="schedule.path")
+    if pivot is None:
+      pivot = float(schedule_cfg.orbit_pivot_m) if float(schedule_cfg.orbit_pivot_m) > 0 else 1.0
+    return _distinct([Pose.from_matrix(m) for m in paths.path_transforms(moves,
+                                                                         pivot_depth=pivot)],
+                     f"schedule.path {schedule_cfg.path!r}")
   if schedule_cfg.preset:
     if schedule_cfg.preset not in PRESETS:
       raise UserError(f"unknown schedule.preset {schedule_cfg.preset!r}; choose one of "
@@ -280,6 +345,23 @@ def poses_from_config(schedule_cfg) -> list[Pose]:
   if back:
     poses.append(Pose.yaw(0.0).backward(back))
   return poses
+
+
+def plan(config, poses, load_view):
+  """(visited poses, evaluation poses, I0's view) of a run: `poses` (a user's list) or
+  the config's schedule; `load_view(eval_poses)` loads I0 (`inputs.load_input`). An orbit
+  about I0's median depth loads I0 first (its poses need the depth)."""
+  view = None
+  if poses is not None:
+    poses = check_poses(poses)
+  elif needs_pivot(config.schedule):
+    view = load_view(())  # a path's poses are not the dataset's yaw views: no ground truth
+    poses = poses_from_config(config.schedule, pivot=pivot_depth(
+        config.schedule, view.depth, default=float(config.depth.constant)))
+  else:
+    poses = poses_from_config(config.schedule)
+  eval_poses = evaluation_poses(poses, backward_m=float(config.output.eval_backward))
+  return poses, eval_poses, view if view is not None else load_view(eval_poses)
 
 
 def check_poses(poses) -> list[Pose]:
