@@ -38,6 +38,7 @@ sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
 from fd_jax import allocator  # pylint: disable=wrong-import-position
+from fd_jax.splatting import native  # pylint: disable=wrong-import-position
 from fd_jax.completion import (  # pylint: disable=wrong-import-position
     pipeline, reproject, schedule, stages)
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
@@ -137,6 +138,7 @@ def main():
   if args.results and not os.path.isfile(args.results):
     parser.error(f"--results {args.results}: no such file")
   allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
+  print(f"# rasterizer: {native.summary()}", flush=True)
   names = [p.strip() for p in args.photos.split(",") if p.strip()]
   unknown = sorted(set(names) - set(PHOTOS))
   if unknown:

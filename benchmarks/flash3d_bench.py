@@ -20,6 +20,7 @@ import statistics
 import time
 
 from fd_jax import allocator, cli
+from fd_jax.splatting import native
 from fd_jax.data import inputs
 from fd_jax.data import writers
 from fd_jax.errors import UserError
@@ -58,6 +59,7 @@ def main():
   try:
     args = _parse_args()
     allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
+    print(f"# rasterizer: {native.summary()}", flush=True)
     _bench(args)
   except UserError as e:
     cli.fail(str(e))

@@ -239,7 +239,7 @@ def main():
   peak = measure_peak()
   header = dict(jax=jax.__version__, platform=device.platform, device=device.device_kind,
                 cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
-                tile=args.tile_size, kernels=native.backend(),
+                tile=args.tile_size, kernels=native.summary(),
                 allocator="reuse" if allocator.reuse_freed_memory() else "system",
                 repeats=args.repeats, load_average=round(load, 2), **peak)
   print("# " + "  ".join(f"{k}={v}" for k, v in header.items()), flush=True)

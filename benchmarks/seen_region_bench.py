@@ -37,6 +37,7 @@ sys.path.insert(0, ROOT)
 
 from configs import default  # pylint: disable=wrong-import-position
 from fd_jax import allocator  # pylint: disable=wrong-import-position
+from fd_jax.splatting import native  # pylint: disable=wrong-import-position
 from fd_jax import cli  # pylint: disable=wrong-import-position
 from fd_jax.completion import predictor as predictor_lib  # pylint: disable=wrong-import-position
 from fd_jax.completion import merge, reproject, stages  # pylint: disable=wrong-import-position
@@ -101,6 +102,7 @@ def main():
   parser.add_argument("--angles", default="-30,-10,10,30", help="yaw angles in degrees")
   args = parser.parse_args()
   allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
+  print(f"# rasterizer: {native.summary()}", flush=True)
   try:
     width, height = (int(v) for v in args.size.lower().split("x"))
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]

@@ -34,6 +34,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import fidelity_bench  # pylint: disable=wrong-import-position
 from configs import default  # pylint: disable=wrong-import-position
 from fd_jax import allocator  # pylint: disable=wrong-import-position
+from fd_jax.splatting import native  # pylint: disable=wrong-import-position
 from fd_jax.completion import optimise, stages  # pylint: disable=wrong-import-position
 from fd_jax.completion.renderer import Renderer  # pylint: disable=wrong-import-position
 from fd_jax.data import inputs  # pylint: disable=wrong-import-position
@@ -52,6 +53,7 @@ def main():
   parser.add_argument("--modes", default=",".join(MODES))
   args = parser.parse_args()
   allocator.reuse_freed_memory()  # as every fd_jax program does (fd_jax/allocator.py)
+  print(f"# rasterizer: {native.summary()}", flush=True)
   width, height = (int(v) for v in args.size.lower().split("x"))
   image = fidelity_bench.resized(fidelity_bench.photo("motorcycle"), width, height)
   with tempfile.TemporaryDirectory() as tmp:
