@@ -203,22 +203,212 @@ def test_thread_count_follows_the_environment(monkeypatch):
   monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "1")
   assert native._threads() == 1  # pylint: disable=protected-access
   monkeypatch.delenv("FD_JAX_NATIVE_THREADS")
-  assert native._threads() == len(os.sched_getaffinity(0))  # pylint: disable=protected-access
+  quota = native._cgroup_cpu_limit()  # pylint: disable=protected-access
+  assert native._threads() == min(len(os.sched_getaffinity(0)), quota or 1 << 30)  # pylint: disable=protected-access
   monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "two")
   with pytest.raises(ValueError, match="FD_JAX_NATIVE_THREADS must be a positive integer"):
     native._threads()  # pylint: disable=protected-access
 
 
-def test_native_gradients_are_reproducible_bit_for_bit():
-  # Every thread sums its tiles into its own buffer; tiles go to threads by a fixed rule,
-  # so repeated calls (and the pipeline's seeded runs) give the same bits.
+def test_native_gradients_are_the_same_bits_for_every_thread_count(monkeypatch):
+  # Every gradient row is its slots' sums added in tile order, whatever the thread count
+  # (bands of tiles; a row's later bands spill their sums, added after in band order):
+  # 16 threads on 192 tiles is 64 bands, many Gaussians crossing bands.
   width, height = 64, 48
   s = random_scene(8, 3000, width, height, scale_range=(0.05, 0.4))
   run = _loss_and_grads(s, width, height, np.float32, 4)
+  monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "1")
   first = run()[1]
-  for _ in range(4):
+  for threads in ("2", "3", "16", "16"):
+    monkeypatch.setenv("FD_JAX_NATIVE_THREADS", threads)
     for a, b in zip(run()[1], first):
-      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f"{threads} threads")
+
+
+def _tables(n_tiles=48, pixels=16, rows=301, slots=32, seed=0):
+  """Compositing operands of a made-up scene (any values: the shape checks come first)."""
+  rng = np.random.default_rng(seed)
+  table = jnp.asarray(rng.uniform(0, 1, (rows, 10)), jnp.float32)
+  idx = jnp.asarray(rng.integers(0, rows, (slots, n_tiles)), jnp.int32)
+  pix = jnp.asarray(rng.uniform(0, 8, (n_tiles, pixels, 2)), jnp.float32)
+  loads = jnp.asarray(rng.integers(0, slots, (n_tiles,)), jnp.int32)
+  return table, idx, pix, loads
+
+
+def _raises_kernel_error(match, fn, *args, **kw):
+  with pytest.raises(jax.errors.JaxRuntimeError, match=match):
+    jax.block_until_ready(fn(*args, **kw))
+
+
+@pytest.mark.parametrize("degree, k, match", [
+    (4, 25, r"fd_jax native SH colour: SH degree must be in 0\.\.3, got 4"),
+    (2, 4, r"fd_jax native SH colour: sh has shape \[10, 4, 3\], expected \[\.\.\., N, K, 3\] "
+     r"with K >= \(degree \+ 1\)\^2 = 9 for degree 2"),
+])
+def test_sh_kernel_checks_the_degree_and_the_coefficients(degree, k, match):
+  sh, dirs = jnp.zeros((10, k, 3)), jnp.ones((10, 3))
+  out = jax.ShapeDtypeStruct((10, 3), jnp.float32)
+  _raises_kernel_error(match, native._call, "sh_forward", np.float32, out, sh, dirs,  # pylint: disable=protected-access
+                       degree=degree, num_threads=1)
+  with pytest.raises(ValueError, match="SH degree must be in 0..3|do not fit degree 2"):
+    native.sh_to_color(degree, sh, dirs)  # the Python wrapper says so before tracing
+  with pytest.raises(ValueError, match=r"SH directions of shape \(9, 3\) do not match"):
+    native.sh_to_color(0, sh, dirs[:9])
+
+
+def test_sh_backward_kernel_checks_its_gradient_shapes():
+  sh, dirs = jnp.zeros((10, 16, 3)), jnp.ones((10, 3))
+  shapes = (jax.ShapeDtypeStruct((10, 9, 3), jnp.float32), jax.ShapeDtypeStruct((10, 3), jnp.float32))
+  _raises_kernel_error(r"SH colour backward: g_sh has shape \[10, 9, 3\], expected \[10, 16, 3\]",
+                       native._call, "sh_backward", np.float32, shapes, sh, dirs,  # pylint: disable=protected-access
+                       jnp.ones((10, 3)), degree=3, num_threads=1)
+
+
+def test_compositing_kernels_check_every_list_size():
+  table, idx, pix, loads = _tables()
+  ok = native.forward(table, idx, pix, loads)
+  jax.block_until_ready(ok)
+  cases = [  # (operands, message)
+      ((table[:, :9], idx, pix, loads), r"table has shape \[301, 9\], expected \[\.\.\., N \+ 1, 10\]"),
+      ((table, idx, pix, loads[:47]), r"loads has shape \[47\], expected \[48\]"),
+      ((table, idx[:, :47], pix, loads), r"pix has shape \[48, 16, 2\], expected \[47, 16, 2\]"),
+      ((table, idx, pix[..., :1], loads), r"pix has shape \[48, 16, 1\], expected \[48\] \+ \[P, 2\]"),
+      ((table, idx[None], pix, loads), r"gauss_idx has shape \[1, 32, 48\], expected \[\] \+ \[C, T\]"),
+  ]
+  for args, match in cases:
+    shapes = tuple(jax.ShapeDtypeStruct(o.shape, o.dtype) for o in ok)
+    _raises_kernel_error("fd_jax native composite forward: " + match, native._call, "forward",  # pylint: disable=protected-access
+                         np.float32, shapes, *args, num_threads=1)
+  cot = tuple(jnp.ones_like(o) for o in ok)
+  _raises_kernel_error(r"composite backward: g_z has shape \[48, 15\], expected \[48, 16\]",
+                       native.backward, table, idx, pix, loads, ok, (cot[0], cot[1][:, :15], cot[2]))
+
+
+def test_binning_kernel_checks_every_list_size():
+  n, tiles = 100, 48
+  t0, span = jnp.zeros((n, 2), jnp.int32), jnp.ones((n, 2), jnp.int32)
+  counts, z = jnp.ones((n,), jnp.int32), jnp.linspace(1.0, 2.0, n)
+  good = dict(ntx=8, n_tiles=tiles, tile_capacity=128, max_intersections=1000, max_visible=None)
+  assert int(native.bin_gaussians(t0, span, counts, z, **good)[1].sum()) == n  # all in tile 0
+  _raises_kernel_error(r"fd_jax native binning: z has shape \[99\], expected \[100\]",
+                       native.bin_gaussians, t0, span, counts, z[:99], **good)
+  _raises_kernel_error(r"binning: span has shape \[100, 1\], expected \[100, 2\]",
+                       native.bin_gaussians, t0, span[:, :1], counts, z, **good)
+  _raises_kernel_error(r"binning: ntx = 7 tiles per row does not divide the 48 tiles",
+                       native.bin_gaussians, t0, span, counts, z, **dict(good, ntx=7))
+
+
+@pytest.fixture(scope="module")
+def fault_build(tmp_path_factory):
+  """A test build of the kernels (-DFD_JAX_FAULT_INJECTION: FD_JAX_NATIVE_FAULT=<where>
+  throws there), compiled with the library's flags, -Wall -Wextra included; returns its
+  compiler warnings and its targets' name prefix."""
+  import ctypes  # pylint: disable=import-outside-toplevel
+  import logging  # pylint: disable=import-outside-toplevel
+  records = []
+  handler = logging.Handler()
+  handler.emit = records.append
+  log = logging.getLogger(native.__name__)
+  log.addHandler(handler)
+  cache = os.environ.get("FD_JAX_CACHE_DIR")
+  os.environ["FD_JAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("fault_cache"))
+  try:
+    path = native.build(extra_flags=("-DFD_JAX_FAULT_INJECTION",))
+  finally:
+    log.removeHandler(handler)
+    if cache is None:
+      os.environ.pop("FD_JAX_CACHE_DIR")
+    else:
+      os.environ["FD_JAX_CACHE_DIR"] = cache
+  lib = ctypes.cdll.LoadLibrary(str(path))
+  prefix = "fd_jax_fault_test_"
+  for symbol in ("FdShForwardF32", "FdCompositeBackwardF32"):
+    jax.ffi.register_ffi_target(prefix + symbol, jax.ffi.pycapsule(getattr(lib, symbol)),
+                                platform="cpu")
+  return [r.getMessage() for r in records], prefix
+
+
+def test_the_kernels_compile_without_warnings_under_wall_wextra(fault_build):
+  assert "-Wall" in native._FLAGS and "-Wextra" in native._FLAGS  # pylint: disable=protected-access
+  warnings, _ = fault_build
+  assert not warnings, warnings[0]
+
+
+@pytest.mark.parametrize("fault, match", [
+    ("alloc", r"RESOURCE_EXHAUSTED: fd_jax native SH colour: out of memory \(std::bad_alloc\)"),
+    ("worker", r"INTERNAL: fd_jax native SH colour: injected failure in a worker thread"),
+    ("unknown", r"fd_jax native SH colour: unknown C\+\+ exception"),
+    ("spawn", None),  # no thread can start: the calling thread does all the work
+])
+def test_a_cpp_exception_in_a_kernel_is_a_python_error(monkeypatch, fault_build, fault, match):
+  _, prefix = fault_build
+  rng = np.random.default_rng(0)
+  n = 40 * 1024  # 40 blocks of 1024 Gaussians: 4 threads
+  sh = jnp.asarray(0.3 * rng.normal(size=(n, 4, 3)), jnp.float32)
+  dirs = jnp.asarray(rng.normal(size=(n, 3)), jnp.float32)
+  call = jax.ffi.ffi_call(prefix + "FdShForwardF32", jax.ShapeDtypeStruct((n, 3), jnp.float32))
+  monkeypatch.setenv("FD_JAX_NATIVE_FAULT", fault)
+  run = lambda: jax.block_until_ready(call(sh, dirs, degree=np.int64(1), num_threads=np.int64(4)))
+  if match is None:
+    np.testing.assert_allclose(run(), sh_lib.sh_to_color(1, sh, dirs), rtol=1e-5, atol=1e-6)
+  else:
+    with pytest.raises(jax.errors.JaxRuntimeError, match=match):
+      run()
+  monkeypatch.delenv("FD_JAX_NATIVE_FAULT")
+  assert run().shape == (n, 3)  # the process and the kernel live on
+
+
+def test_a_failing_backward_thread_is_a_python_error(monkeypatch, fault_build):
+  _, prefix = fault_build
+  table, idx, pix, loads = _tables(n_tiles=96)
+  outputs = native.forward(table, idx, pix, loads)
+  cot = tuple(jnp.ones_like(o) for o in outputs)
+  call = jax.ffi.ffi_call(prefix + "FdCompositeBackwardF32",
+                          jax.ShapeDtypeStruct(table.shape, table.dtype))
+  monkeypatch.setenv("FD_JAX_NATIVE_FAULT", "worker")
+  with pytest.raises(jax.errors.JaxRuntimeError,
+                     match="fd_jax native composite backward: injected failure in a worker"):
+    jax.block_until_ready(call(table, idx, pix, loads, *outputs, *cot, num_threads=np.int64(4)))
+
+
+def _fake_cgroup(tmp_path, proc_lines, files):
+  (tmp_path / "proc").write_text("".join(line + "\n" for line in proc_lines))
+  for name, text in files.items():
+    path = tmp_path / "cg" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text + "\n")
+  return str(tmp_path / "cg"), str(tmp_path / "proc")
+
+
+@pytest.mark.parametrize("proc_lines, files, want", [
+    (["0::/"], {"cpu.max": "150000 100000"}, 2),  # v2, a container's --cpus 1.5
+    (["0::/"], {"cpu.max": "max 100000"}, None),  # v2, no quota
+    (["0::/a/b"], {"a/cpu.max": "100000 100000", "a/b/cpu.max": "max 100000"}, 1),  # parent's
+    (["0::/docker/abc"], {"cpu.max": "300000 100000"}, 3),  # no cgroup namespace: the root
+    (["2:cpuacct:/", "1:cpu:/"], {"cpu/cpu.cfs_quota_us": "400000",
+                                  "cpu/cpu.cfs_period_us": "100000"}, 4),  # v1
+    (["4:cpu,cpuacct:/x"], {"cpu,cpuacct/x/cpu.cfs_quota_us": "-1",
+                            "cpu,cpuacct/x/cpu.cfs_period_us": "100000"}, None),  # v1, unset
+    (["0::/"], {"cpu.max": "garbage"}, None),  # unreadable: no quota
+])
+def test_cgroup_cpu_quota(monkeypatch, tmp_path, proc_lines, files, want):
+  root, proc = _fake_cgroup(tmp_path, proc_lines, files)
+  monkeypatch.setattr(native, "_CGROUP_ROOT", root)
+  monkeypatch.setattr(native, "_PROC_CGROUP", proc)
+  assert native._cgroup_cpu_limit() == want  # pylint: disable=protected-access
+
+
+def test_thread_count_honours_the_cgroup_quota(monkeypatch, tmp_path):
+  root, proc = _fake_cgroup(tmp_path, ["0::/"], {"cpu.max": "200000 100000"})
+  monkeypatch.setattr(native, "_CGROUP_ROOT", root)
+  monkeypatch.setattr(native, "_PROC_CGROUP", proc)
+  monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(64)))
+  monkeypatch.delenv("FD_JAX_NATIVE_THREADS", raising=False)
+  assert native._threads() == 2  # pylint: disable=protected-access
+  monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+  assert native._threads() == 1  # pylint: disable=protected-access
+  monkeypatch.setenv("FD_JAX_NATIVE_THREADS", "8")  # the environment overrides both
+  assert native._threads() == 8  # pylint: disable=protected-access
 
 
 def test_without_a_compiler_auto_renders_with_the_xla_paths_and_warns_once(tmp_path):

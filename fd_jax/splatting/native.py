@@ -24,7 +24,20 @@ else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib
 s, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
 compiler, jax, its FFI headers and CPU>/ and reused from there; `main()` builds them
 ahead of time (`make setup` does). Without a compiler `auto` falls back to the XLA
-paths with one warning. Threads: os.sched_getaffinity (or FD_JAX_NATIVE_THREADS).
+paths with one warning. The source compiles without warnings under -Wall -Wextra (the
+jaxlib headers included as system headers); a compiler that warns is logged once per
+build.
+
+Threads (`_threads()`): FD_JAX_NATIVE_THREADS when set, else the CPUs this process may
+run on (os.sched_getaffinity), at most the cgroup CPU quota rounded up (cgroup v2
+`cpu.max`, v1 `cpu.cfs_quota_us / cpu.cfs_period_us`, of the process's cgroup and its
+ancestors: what a container's `--cpus` sets). The backward's memory does not grow with
+the thread count and its gradient is the same bits for every count (native_kernels.cc).
+
+Errors: the kernels check every operand's shape and the SH degree, and turn any C++
+exception (a failed allocation, a failure in any of their threads) into an XLA error
+that JAX raises in Python with the kernel's message; a thread that cannot be started
+leaves its work to the others.
 """
 
 from __future__ import annotations
@@ -33,6 +46,7 @@ import ctypes
 import functools
 import hashlib
 import logging
+import math
 import os
 import pathlib
 import platform
@@ -46,12 +60,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from fd_jax.errors import UserError
+from fd_jax.splatting import sh as sh_lib
 
 __all__ = ["backend", "available", "build", "bin_gaussians", "forward", "backward",
            "sh_to_color", "NativeBuildError"]
 
 SOURCE = pathlib.Path(__file__).with_name("native_kernels.cc")
-_FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-Wno-psabi")
+_FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-Wall",
+          "-Wextra", "-Wno-psabi")
+# Where the cgroup CPU quota is read (module attributes so tests can point them at fakes).
+_CGROUP_ROOT = "/sys/fs/cgroup"
+_PROC_CGROUP = "/proc/self/cgroup"
 _TARGETS = {
     ("forward", np.dtype(np.float32)): "FdCompositeForwardF32",
     ("forward", np.dtype(np.float64)): "FdCompositeForwardF64",
@@ -94,11 +113,13 @@ def _cache_dir() -> pathlib.Path:
   return pathlib.Path(root) / "native"
 
 
-def build(verbose: bool = False) -> pathlib.Path:
-  """Compiles (once per source, compiler, jax and its FFI headers, and CPU) and returns
-  the library path.
+def build(verbose: bool = False, extra_flags: tuple[str, ...] = ()) -> pathlib.Path:
+  """Compiles (once per source, flags, compiler, jax and its FFI headers, and CPU) and
+  returns the library path; `extra_flags` are added to the compiler's (tests build a
+  variant with -DFD_JAX_FAULT_INJECTION). Compiler warnings are logged.
 
   Raises NativeBuildError naming what is missing."""
+  flags = (*_FLAGS, *extra_flags)
   cxx = _compiler()
   if cxx is None:
     raise NativeBuildError("no C++ compiler found (set CXX or install g++)")
@@ -110,7 +131,7 @@ def build(verbose: bool = False) -> pathlib.Path:
     raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
   headers = sorted(pathlib.Path(include, "xla", "ffi", "api").glob("*.h"))
   key = hashlib.sha256("\n".join([
-      SOURCE.read_text(), " ".join(_FLAGS), cxx, *version, jax.__version__,
+      SOURCE.read_text(), " ".join(flags), cxx, *version, jax.__version__,
       *(h.read_text(errors="replace") for h in headers), _cpu_signature(),
       platform.machine()]).encode()).hexdigest()[:16]
   out_dir = _cache_dir() / key
@@ -125,7 +146,8 @@ def build(verbose: bool = False) -> pathlib.Path:
   # Compile to a private name, then rename: concurrent builders never see a partial file.
   fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
   os.close(fd)
-  cmd = [cxx, *_FLAGS, f"-I{include}", str(SOURCE), "-o", tmp]
+  # -isystem: the FFI headers' own -Wextra warnings are not this source's.
+  cmd = [cxx, *flags, "-isystem", str(include), str(SOURCE), "-o", tmp]
   if verbose:
     print(" ".join(cmd), file=sys.stderr)
   try:
@@ -137,6 +159,8 @@ def build(verbose: bool = False) -> pathlib.Path:
     os.unlink(tmp)
     first = next((l for l in proc.stderr.splitlines() if "error" in l), proc.stderr[-300:])
     raise NativeBuildError(f"compiling {SOURCE.name} failed: {first.strip()}")
+  if proc.stderr.strip():
+    _log.warning("fd_jax: compiler warnings building %s:\n%s", SOURCE.name, proc.stderr.strip())
   os.replace(tmp, lib)
   return lib
 
@@ -188,16 +212,68 @@ def available() -> bool:
     return False
 
 
+def _read_quota(directory: pathlib.Path) -> float | None:
+  """CPUs the CPU quota files in `directory` allow (v2 `cpu.max` "quota period", v1
+  `cpu.cfs_quota_us` and `cpu.cfs_period_us`); None when unset ("max", -1) or unreadable."""
+  try:
+    if (directory / "cpu.max").is_file():
+      quota, period = (directory / "cpu.max").read_text().split()[:2]
+      return None if quota == "max" else int(quota) / int(period)
+    if (directory / "cpu.cfs_quota_us").is_file():
+      quota = int((directory / "cpu.cfs_quota_us").read_text())
+      period = int((directory / "cpu.cfs_period_us").read_text())
+      return None if quota <= 0 else quota / period
+  except (OSError, ValueError, ZeroDivisionError):
+    pass
+  return None
+
+
+def _cgroup_cpu_limit() -> int | None:
+  """The smallest CPU quota (rounded up to whole CPUs) over this process's cgroups and
+  their ancestors, as /proc/self/cgroup names them under the cgroup mount; None when no
+  quota is set. A cgroup path that is not under the mount (a container without its own
+  cgroup namespace) falls back to the mount's root, which is then the container's."""
+  root = pathlib.Path(_CGROUP_ROOT)
+  try:
+    lines = pathlib.Path(_PROC_CGROUP).read_text().splitlines()
+  except OSError:
+    return None
+  dirs = []
+  for line in lines:
+    parts = line.split(":", 2)
+    if len(parts) != 3:
+      continue
+    hierarchy, controllers, path = parts
+    if hierarchy == "0" and not controllers:  # v2 (unified)
+      mounts = [root, root / "unified"]
+    elif "cpu" in controllers.split(","):  # v1: the cpu controller's own mount
+      mounts = [root / controllers, root / "cpu", root / "cpu,cpuacct"]
+    else:
+      continue
+    for mount in mounts:
+      d = mount / path.lstrip("/")
+      while True:
+        dirs.append(d)
+        if d == mount or mount not in d.parents:
+          break
+        d = d.parent
+  quotas = [q for q in map(_read_quota, dict.fromkeys(dirs)) if q is not None]
+  return max(1, math.ceil(min(quotas))) if quotas else None
+
+
 def _threads() -> int:
+  """The kernels' thread count (module docstring)."""
   env = os.environ.get("FD_JAX_NATIVE_THREADS", "").strip()
   if env:
     if not env.isdigit() or int(env) < 1:
       raise UserError(f"FD_JAX_NATIVE_THREADS must be a positive integer, got {env!r}")
     return int(env)
   try:
-    return max(1, len(os.sched_getaffinity(0)))
+    cpus = max(1, len(os.sched_getaffinity(0)))
   except AttributeError:
-    return max(1, os.cpu_count() or 1)
+    cpus = max(1, os.cpu_count() or 1)
+  quota = _cgroup_cpu_limit()
+  return cpus if quota is None else min(cpus, quota)
 
 
 def _call(kind, dtype, out_shapes, *args, **attrs):
@@ -247,7 +323,13 @@ def backward(table, gauss_idx, pix, loads, outputs, cotangents):
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def sh_to_color(degree: int, sh, dirs):
   """Colour [N, 3] = max(SH(dirs) + 0.5, 0) of coefficients sh [N, K, 3] (the first
-  (degree + 1)^2 used) at directions dirs [N, 3]: `sh.sh_to_color`, natively."""
+  (degree + 1)^2 used) at directions dirs [N, 3]: `sh.sh_to_color`, natively.
+
+  Raises ValueError unless 0 <= degree <= 3, K >= (degree + 1)^2 and dirs is [N, 3]."""
+  sh_lib.check_coeffs(degree, sh)
+  if dirs.shape != (sh.shape[0], 3):
+    raise ValueError(f"SH directions of shape {dirs.shape} do not match coefficients of shape "
+                     f"{sh.shape} (need [{sh.shape[0]}, 3])")
   return _sh_forward(degree, sh, dirs)
 
 

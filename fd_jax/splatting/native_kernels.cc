@@ -19,12 +19,28 @@
 // The rules (skip q < 0 or alpha < 1/255, alpha = min(0.99, o exp(-q)), stop before
 // the Gaussian that makes T (1 - alpha) <= 1e-4) and the gradient formulas are the
 // rasterizer's, term for term.
+//
+// Threads: every kernel splits its work into items (tiles, Gaussian blocks, bands of
+// tiles) that idle threads take in turn; a thread that cannot be started leaves its
+// share to the others. The backward's gradient is the same bits for every thread count
+// (see Backward). Errors: every handler checks its operands' shapes and attributes and
+// turns any C++ exception (of any thread) into an ffi::Error, which JAX raises in
+// Python with the message; nothing escapes to abort the process.
 
 #include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
+#include <exception>
+#include <initializer_list>
+#include <limits>
+#include <mutex>
+#include <new>
+#include <stdexcept>
+#include <string>
+#include <system_error>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -79,7 +95,7 @@ inline F8 ExpNeg(F8 x) {
   y = y * r + 5.0000001201e-1f;
   y = y * r2 + r + 1.0f;
   const I8 bits = (n + 127) << 23;
-  return y * reinterpret_cast<const F8&>(bits);
+  return y * (F8)bits;  // a cast between vector types of one size keeps the bits: 2^n
 }
 
 // float64 (gradient checks): the library exp, lane by lane.
@@ -96,40 +112,131 @@ inline typename std::remove_reference<decltype(V{}[0])>::type Sum(V v) {
   return s;
 }
 
-// The threads ParallelFor uses for `items` items.
-inline int64_t ThreadsFor(int64_t items, int64_t threads) {
-  return std::max<int64_t>(1, std::min<int64_t>(threads, items / 8));
+#ifdef FD_JAX_FAULT_INJECTION
+// Test builds only (tests/native_kernels_test.py builds one with this macro defined):
+// FD_JAX_NATIVE_FAULT=<where> makes the kernel throw at that point.
+void MaybeFail(const char* where) {
+  const char* want = std::getenv("FD_JAX_NATIVE_FAULT");
+  if (want == nullptr || std::strcmp(want, where) != 0) return;
+  if (std::strcmp(where, "alloc") == 0) throw std::bad_alloc();
+  if (std::strcmp(where, "spawn") == 0)
+    throw std::system_error(std::make_error_code(std::errc::resource_unavailable_try_again),
+                            "injected: cannot start a thread");
+  if (std::strcmp(where, "unknown") == 0) throw 42;  // not a std::exception
+  throw std::runtime_error(std::string("injected failure in a ") + where + " thread");
+}
+#else
+inline void MaybeFail(const char*) {}
+#endif
+
+// The threads ParallelFor uses for `items` items, at least `grain` items each.
+inline int64_t ThreadsFor(int64_t items, int64_t threads, int64_t grain = 8) {
+  return std::max<int64_t>(1, std::min<int64_t>(threads, items / grain));
 }
 
-// Runs fn(item, thread) for item in [0, items) on ThreadsFor(items, threads) threads
-// (thread is 0 .. threads - 1), in chunks of consecutive items. `fixed`: chunk c goes to
-// thread c % threads, so which thread handles an item depends only on the sizes (the
-// backward's per-thread sums then add up in the same order every call: deterministic
-// gradients); otherwise chunks go to whichever thread is free.
+// Runs fn(item) for item in [0, items) on ThreadsFor(items, threads, grain) threads, in
+// chunks of consecutive items that go to whichever thread is free (so the results must
+// not depend on which thread runs an item). A thread that cannot be started (e.g.
+// std::system_error at a process's thread limit) leaves its chunks to the others; the
+// first exception any thread throws stops the rest and is rethrown here after all
+// threads have joined (an exception escaping a std::thread would abort the process).
 template <typename F>
-void ParallelFor(int64_t items, int64_t threads, F fn, bool fixed = false) {
-  threads = ThreadsFor(items, threads);
+void ParallelFor(int64_t items, int64_t threads, F fn, int64_t grain = 8) {
+  threads = ThreadsFor(items, threads, grain);
   if (threads == 1) {
-    for (int64_t i = 0; i < items; ++i) fn(i, 0);
+    for (int64_t i = 0; i < items; ++i) fn(i);
     return;
   }
   const int64_t chunk = std::max<int64_t>(1, std::min<int64_t>(64, items / (threads * 16)));
   const int64_t chunks = (items + chunk - 1) / chunk;
   std::atomic<int64_t> next{0};
-  auto run_chunk = [&](int64_t c, int64_t thread) {
-    for (int64_t i = c * chunk; i < std::min(items, (c + 1) * chunk); ++i) fn(i, thread);
-  };
-  auto worker = [&](int64_t thread) {
-    if (fixed) {
-      for (int64_t c = thread; c < chunks; c += threads) run_chunk(c, thread);
-      return;
+  std::atomic<bool> failed{false};
+  std::exception_ptr error;
+  std::mutex error_mutex;
+  auto worker = [&](bool spawned) {
+    try {
+      if (spawned) MaybeFail("worker");
+      for (int64_t c = next.fetch_add(1); c < chunks && !failed.load(std::memory_order_relaxed);
+           c = next.fetch_add(1)) {
+        for (int64_t i = c * chunk; i < std::min(items, (c + 1) * chunk); ++i) fn(i);
+      }
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(error_mutex);
+      if (!error) error = std::current_exception();
+      failed = true;
     }
-    for (int64_t c = next.fetch_add(1); c < chunks; c = next.fetch_add(1)) run_chunk(c, thread);
   };
   std::vector<std::thread> pool;
-  for (int64_t t = 1; t < threads; ++t) pool.emplace_back(worker, t);
-  worker(0);
+  pool.reserve(threads - 1);
+  for (int64_t t = 1; t < threads; ++t) {
+    try {
+      MaybeFail("spawn");
+      pool.emplace_back(worker, true);
+    } catch (const std::exception&) {
+      break;  // the started threads and this one take the remaining chunks
+    }
+  }
+  worker(false);
   for (auto& th : pool) th.join();
+  if (error) std::rethrow_exception(error);
+}
+
+// Runs a handler's body, turning any C++ exception into an ffi::Error naming the kernel.
+template <typename F>
+ffi::Error Guarded(const char* kernel, F body) {
+  try {
+    MaybeFail("alloc");
+    MaybeFail("unknown");
+    return body();
+  } catch (const std::bad_alloc&) {
+    return ffi::Error(ffi::ErrorCode::kResourceExhausted,
+                      std::string(kernel) + ": out of memory (std::bad_alloc)");
+  } catch (const std::exception& e) {
+    return ffi::Error::Internal(std::string(kernel) + ": " + e.what());
+  } catch (...) {
+    return ffi::Error(ffi::ErrorCode::kUnknown, std::string(kernel) + ": unknown C++ exception");
+  }
+}
+
+// Operand shapes: checked against what the kernel reads, with the shapes in the message.
+using Dims = std::vector<int64_t>;
+
+template <typename S>
+Dims DimsOf(const S& span) {
+  return Dims(span.begin(), span.end());
+}
+
+std::string Str(const Dims& d) {
+  std::string out = "[";
+  for (size_t i = 0; i < d.size(); ++i) out += (i ? ", " : "") + std::to_string(d[i]);
+  return out + "]";
+}
+
+Dims Cat(const Dims& batch, std::initializer_list<int64_t> tail) {
+  Dims out = batch;
+  out.insert(out.end(), tail.begin(), tail.end());
+  return out;
+}
+
+int64_t Product(const Dims& d) {
+  int64_t p = 1;
+  for (const int64_t v : d) p *= v;
+  return p;
+}
+
+// The leading dims of d before its last `tail` (d has at least `tail`).
+Dims Batch(const Dims& d, size_t tail) { return Dims(d.begin(), d.end() - tail); }
+
+ffi::Error BadShape(const char* kernel, const char* name, const Dims& got, const std::string& want) {
+  return ffi::Error::InvalidArgument(std::string(kernel) + ": " + name + " has shape " + Str(got) +
+                                     ", expected " + want);
+}
+
+// Error unless `got` equals `want`.
+ffi::Error Expect(const char* kernel, const char* name, const Dims& got, const Dims& want,
+                  const char* what) {
+  if (got == want) return ffi::Error::Success();
+  return BadShape(kernel, name, got, Str(want) + " (" + what + ")");
 }
 
 struct Geometry {
@@ -250,11 +357,38 @@ void ForwardTile(const Lists<R>& in, R* out_rgb, R* out_z, R* out_t, int64_t ite
   }
 }
 
+// One slot's ten gradient sums that its band does not add into the row itself (the row's
+// first band does; see Backward).
+template <typename R>
+struct Spill {
+  int64_t row;  // in [B * (N + 1)]
+  R sums[kAttrs];
+};
+
+// Where a band's slot sums go: into the gradient row when the band is the row's first
+// band (first_band null: one band, always), else onto the band's spill list.
+template <typename R>
+struct Sink {
+  R* grads;                   // [B * (N + 1), 10]
+  const int32_t* first_band;  // [B * (N + 1)] or null
+  int32_t band;
+  std::vector<Spill<R>>* spill;
+
+  void Add(int64_t row, const R* sums) const {
+    if (first_band == nullptr || first_band[row] == band) {
+      R* g = grads + row * kAttrs;
+      for (int j = 0; j < kAttrs; ++j) g[j] += sums[j];
+      return;
+    }
+    spill->push_back(Spill<R>{row, {}});
+    std::copy(sums, sums + kAttrs, spill->back().sums);
+  }
+};
+
 template <typename R>
 void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R* t_final,
-                  const R* g_rgb, const R* g_z, const R* g_t, R* grads, int64_t item,
-                  TileState<R>& s) {
-  // grads [B, N + 1, 10]: this thread's table gradient, slot sums added to their rows.
+                  const R* g_rgb, const R* g_z, const R* g_t, const Sink<R>& sink,
+                  int64_t item, TileState<R>& s) {
   using V = typename Simd<R>::V;
   const auto tile = in.Start(item, s);
   const int64_t base = tile.base, P = in.g.pixels;
@@ -269,11 +403,9 @@ void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R*
                      g_rgb[3 * i + 2] * acc_rgb[3 * i + 2]) +
                     g_z[i] * acc_z[i] + g_t[i] * t_final[i];
   }
-  R* out = grads + (tile.table - in.table);  // this batch element's rows
   std::vector<V>& prefix = s.c0;
   for (int64_t k = 0; k < tile.load; ++k) {
     const R* a = in.Attr(tile, k);
-    const int64_t row = (a - tile.table) / kAttrs;
     V acc[kAttrs] = {};  // the ten gradient sums, per lane
     for (int64_t c = 0; c < s.chunks; ++c) {
       const Terms<R> m(a, s.px[c], s.py[c], s.trans[c], s.done[c]);
@@ -296,31 +428,67 @@ void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R*
       s.trans[c] = m.use ? m.next_t : s.trans[c];
       s.done[c] |= m.stop;
     }
-    R* slot = out + row * kAttrs;
-    for (int j = 0; j < kAttrs; ++j) slot[j] += Sum(acc[j]);
+    R sums[kAttrs];
+    for (int j = 0; j < kAttrs; ++j) sums[j] = Sum(acc[j]);
+    sink.Add((a - in.table) / kAttrs, sums);
     if ((k & 3) == 3 && s.AllDone()) break;
   }
 }
 
+// Checks the compositing operands (the shapes in the file's header) and reads their sizes.
 template <ffi::DataType DT>
-ffi::Error ReadLists(const ffi::Buffer<DT>& table, const ffi::Buffer<ffi::S32>& idx,
-                     const ffi::Buffer<DT>& pix, const ffi::Buffer<ffi::S32>& loads,
-                     Lists<ffi::NativeType<DT>>* in) {
-  const auto td = table.dimensions();
-  const auto id = idx.dimensions();
-  const auto pd = pix.dimensions();
-  if (td.size() < 2 || td.back() != kAttrs || id.size() < 2 || pd.size() < 2)
-    return ffi::Error::InvalidArgument("composite: table must be [..., N + 1, 10]");
+ffi::Error ReadLists(const char* kernel, const ffi::Buffer<DT>& table,
+                     const ffi::Buffer<ffi::S32>& idx, const ffi::Buffer<DT>& pix,
+                     const ffi::Buffer<ffi::S32>& loads, Lists<ffi::NativeType<DT>>* in) {
+  const Dims td = DimsOf(table.dimensions()), id = DimsOf(idx.dimensions());
+  const Dims pd = DimsOf(pix.dimensions()), ld = DimsOf(loads.dimensions());
+  if (td.size() < 2 || td.back() != kAttrs || td[td.size() - 2] < 1)
+    return BadShape(kernel, "table", td, "[..., N + 1, 10]");
+  const Dims batch = Batch(td, 2);
+  if (id.size() != batch.size() + 2)
+    return BadShape(kernel, "gauss_idx", id, Str(Cat(batch, {})) + " + [C, T]");
   Geometry& g = in->g;
   g.rows = td[td.size() - 2];
   g.slots = id[id.size() - 2];
-  g.tiles = id[id.size() - 1];
+  g.tiles = id.back();
+  if (auto e = Expect(kernel, "gauss_idx", id, Cat(batch, {g.slots, g.tiles}),
+                      "the table's batch dims, then [C, T]");
+      e.failure())
+    return e;
+  if (pd.size() != batch.size() + 3 || pd.back() != 2)
+    return BadShape(kernel, "pix", pd, Str(Cat(batch, {g.tiles})) + " + [P, 2]");
   g.pixels = pd[pd.size() - 2];
-  g.batch = static_cast<int64_t>(idx.element_count()) / std::max<int64_t>(1, g.slots * g.tiles);
+  if (auto e = Expect(kernel, "pix", pd, Cat(batch, {g.tiles, g.pixels, 2}),
+                      "[..., T, P, 2], T the tiles of gauss_idx");
+      e.failure())
+    return e;
+  if (auto e = Expect(kernel, "loads", ld, Cat(batch, {g.tiles}),
+                      "[..., T], T the tiles of gauss_idx");
+      e.failure())
+    return e;
+  g.batch = Product(batch);
   in->table = table.typed_data();
   in->idx = idx.typed_data();
   in->loads = loads.typed_data();
   in->pix = pix.typed_data();
+  return ffi::Error::Success();
+}
+
+// The per-pixel operands and results: [..., T, P, 3] (rgb) and [..., T, P] (z, T).
+template <typename R>
+ffi::Error CheckPixels(const char* kernel, const Lists<R>& in, const Dims& batch,
+                       std::initializer_list<std::pair<const char*, Dims>> rgb,
+                       std::initializer_list<std::pair<const char*, Dims>> scalar) {
+  for (const auto& [name, dims] : rgb)
+    if (auto e = Expect(kernel, name, dims, Cat(batch, {in.g.tiles, in.g.pixels, 3}),
+                        "[..., T, P, 3]");
+        e.failure())
+      return e;
+  for (const auto& [name, dims] : scalar)
+    if (auto e = Expect(kernel, name, dims, Cat(batch, {in.g.tiles, in.g.pixels}),
+                        "[..., T, P]");
+        e.failure())
+      return e;
   return ffi::Error::Success();
 }
 
@@ -329,47 +497,131 @@ ffi::Error Forward(ffi::Buffer<DT> table, ffi::Buffer<ffi::S32> idx, ffi::Buffer
                    ffi::Buffer<ffi::S32> loads, ffi::ResultBuffer<DT> acc_rgb,
                    ffi::ResultBuffer<DT> acc_z, ffi::ResultBuffer<DT> t_final,
                    int64_t num_threads) {
-  using R = ffi::NativeType<DT>;
-  Lists<R> in;
-  if (auto error = ReadLists(table, idx, pix, loads, &in); error.failure()) return error;
-  R* rgb = acc_rgb->typed_data();
-  R* z = acc_z->typed_data();
-  R* tr = t_final->typed_data();
-  ParallelFor(in.g.batch * in.g.tiles, num_threads, [&](int64_t item, int64_t) {
-    thread_local TileState<R> s;
-    ForwardTile<R>(in, rgb, z, tr, item, s);
+  constexpr const char* kernel = "fd_jax native composite forward";
+  return Guarded(kernel, [&]() -> ffi::Error {
+    using R = ffi::NativeType<DT>;
+    Lists<R> in;
+    if (auto e = ReadLists(kernel, table, idx, pix, loads, &in); e.failure()) return e;
+    const Dims batch = Batch(DimsOf(table.dimensions()), 2);
+    if (auto e = CheckPixels(kernel, in, batch, {{"acc_rgb", DimsOf(acc_rgb->dimensions())}},
+                             {{"acc_z", DimsOf(acc_z->dimensions())},
+                              {"t_final", DimsOf(t_final->dimensions())}});
+        e.failure())
+      return e;
+    R* rgb = acc_rgb->typed_data();
+    R* z = acc_z->typed_data();
+    R* tr = t_final->typed_data();
+    ParallelFor(in.g.batch * in.g.tiles, num_threads, [&](int64_t item) {
+      thread_local TileState<R> s;
+      ForwardTile<R>(in, rgb, z, tr, item, s);
+    });
+    return ffi::Error::Success();
   });
-  return ffi::Error::Success();
 }
 
+// Bands of consecutive items (tiles) per idle thread in the backward: more bands balance
+// a loaded machine better, fewer spill fewer slot sums (see Backward).
+constexpr int64_t kBandsPerThread = 4;
+
+// `count` contiguous ranges of the B * T items with about equal work (list length + 1):
+// band i is [starts[i], starts[i + 1]).
+template <typename R>
+std::vector<int64_t> Bands(const Lists<R>& in, int64_t count) {
+  const int64_t items = in.g.batch * in.g.tiles;
+  auto work = [&](int64_t i) {
+    return std::min<int64_t>(std::max<int64_t>(in.loads[i], 0), in.g.slots) + 1;
+  };
+  int64_t total = 0;
+  for (int64_t i = 0; i < items; ++i) total += work(i);
+  std::vector<int64_t> starts(count + 1, items);
+  starts[0] = 0;
+  int64_t done = 0, band = 1;
+  for (int64_t i = 0; i < items && band < count; ++i) {
+    done += work(i);
+    while (band < count && done * count >= total * band) starts[band++] = i + 1;
+  }
+  return starts;
+}
+
+// The table's gradient, the same bits for every thread count: each row gets its slots'
+// sums added one by one in item (tile) order, starting from +0, which is what one thread
+// running the items in order computes. Threads take bands of consecutive items; a band
+// adds a slot's sums into the row itself when it is the row's first band (the smallest
+// band holding the row in any list; all of that band's slots of the row come before any
+// other band's), and appends them to its spill list otherwise; after the bands the spill
+// lists are added in band order. Memory: the output, one int32 per row (the first band)
+// and the spilled slots (rows that cross a band boundary), whatever the thread count;
+// until 2026-12-18 every thread had a zeroed copy of the whole gradient, summed serially.
 template <ffi::DataType DT>
 ffi::Error Backward(ffi::Buffer<DT> table, ffi::Buffer<ffi::S32> idx, ffi::Buffer<DT> pix,
                     ffi::Buffer<ffi::S32> loads, ffi::Buffer<DT> acc_rgb,
                     ffi::Buffer<DT> acc_z, ffi::Buffer<DT> t_final, ffi::Buffer<DT> g_rgb,
                     ffi::Buffer<DT> g_z, ffi::Buffer<DT> g_t, ffi::ResultBuffer<DT> grads,
                     int64_t num_threads) {
-  using R = ffi::NativeType<DT>;
-  Lists<R> in;
-  if (auto error = ReadLists(table, idx, pix, loads, &in); error.failure()) return error;
-  const Geometry& g = in.g;
-  const R *ar = acc_rgb.typed_data(), *az = acc_z.typed_data(), *at = t_final.typed_data();
-  const R *gr = g_rgb.typed_data(), *gz = g_z.typed_data(), *gt = g_t.typed_data();
-  // Thread 0 accumulates into the output, every other thread into a zeroed buffer of
-  // its own (no atomics; a Gaussian's tiles may go to different threads), summed after
-  // in thread order; tiles go to threads by a fixed rule, so the sums are reproducible.
-  R* out = grads->typed_data();
-  const int64_t size = g.batch * g.rows * kAttrs;
-  const int64_t threads = ThreadsFor(g.batch * g.tiles, num_threads);
-  std::fill(out, out + size, R(0));
-  std::vector<std::vector<R>> extra(threads - 1, std::vector<R>(size, R(0)));
-  ParallelFor(g.batch * g.tiles, threads, [&](int64_t item, int64_t thread) {
-    thread_local TileState<R> s;
-    R* dst = thread == 0 ? out : extra[thread - 1].data();
-    BackwardTile<R>(in, ar, az, at, gr, gz, gt, dst, item, s);
-  }, /*fixed=*/true);
-  for (const auto& buf : extra)
-    for (int64_t i = 0; i < size; ++i) out[i] += buf[i];
-  return ffi::Error::Success();
+  constexpr const char* kernel = "fd_jax native composite backward";
+  return Guarded(kernel, [&]() -> ffi::Error {
+    using R = ffi::NativeType<DT>;
+    Lists<R> in;
+    if (auto e = ReadLists(kernel, table, idx, pix, loads, &in); e.failure()) return e;
+    const Dims td = DimsOf(table.dimensions());
+    const Dims batch = Batch(td, 2);
+    if (auto e = CheckPixels(kernel, in, batch,
+                             {{"acc_rgb", DimsOf(acc_rgb.dimensions())},
+                              {"g_rgb", DimsOf(g_rgb.dimensions())}},
+                             {{"acc_z", DimsOf(acc_z.dimensions())},
+                              {"t_final", DimsOf(t_final.dimensions())},
+                              {"g_z", DimsOf(g_z.dimensions())},
+                              {"g_t", DimsOf(g_t.dimensions())}});
+        e.failure())
+      return e;
+    if (auto e = Expect(kernel, "the gradient", DimsOf(grads->dimensions()), td, "the table's");
+        e.failure())
+      return e;
+    const Geometry& g = in.g;
+    const R *ar = acc_rgb.typed_data(), *az = acc_z.typed_data(), *at = t_final.typed_data();
+    const R *gr = g_rgb.typed_data(), *gz = g_z.typed_data(), *gt = g_t.typed_data();
+    R* out = grads->typed_data();
+    const int64_t items = g.batch * g.tiles, rows = g.batch * g.rows;
+    std::fill(out, out + rows * kAttrs, R(0));
+    const int64_t threads = ThreadsFor(items, num_threads);
+    const int64_t count = threads == 1 ? 1 : std::min<int64_t>(items, threads * kBandsPerThread);
+    const std::vector<int64_t> starts = Bands(in, count);
+    std::vector<int32_t> first;  // per row: its first band (count when in no list)
+    if (count > 1) {
+      first.assign(rows, static_cast<int32_t>(count));
+      int32_t* f = first.data();
+      ParallelFor(count, threads, [&](int64_t band) {
+        const int32_t b32 = static_cast<int32_t>(band);
+        for (int64_t item = starts[band]; item < starts[band + 1]; ++item) {
+          const int64_t b = item / g.tiles, t = item % g.tiles;
+          const int64_t load = std::min<int64_t>(std::max<int64_t>(in.loads[item], 0), g.slots);
+          const int32_t* ids = in.idx + b * g.slots * g.tiles + t;
+          for (int64_t k = 0; k < load; ++k) {
+            const int64_t row = std::min<int64_t>(std::max<int64_t>(ids[k * g.tiles], 0), g.rows - 1);
+            int32_t* slot = f + b * g.rows + row;
+            int32_t cur = __atomic_load_n(slot, __ATOMIC_RELAXED);
+            while (b32 < cur && !__atomic_compare_exchange_n(slot, &cur, b32, /*weak=*/true,
+                                                             __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+            }
+          }
+        }
+      }, /*grain=*/1);
+    }
+    std::vector<std::vector<Spill<R>>> spills(count);
+    ParallelFor(count, threads, [&](int64_t band) {
+      thread_local TileState<R> s;
+      const Sink<R> sink{out, count > 1 ? first.data() : nullptr, static_cast<int32_t>(band),
+                         &spills[band]};
+      for (int64_t item = starts[band]; item < starts[band + 1]; ++item)
+        BackwardTile<R>(in, ar, az, at, gr, gz, gt, sink, item, s);
+    }, /*grain=*/1);
+    for (const auto& list : spills)
+      for (const Spill<R>& e : list) {
+        R* row = out + e.row * kAttrs;
+        for (int j = 0; j < kAttrs; ++j) row[j] += e.sums[j];
+      }
+    return ffi::Error::Success();
+  });
 }
 
 // ---------------------------------------------------------------------------------
@@ -463,18 +715,48 @@ ffi::Error Bin(ffi::Buffer<ffi::S32> t0, ffi::Buffer<ffi::S32> span,
                ffi::ResultBuffer<ffi::S32> gauss_idx, ffi::ResultBuffer<ffi::S32> loads,
                ffi::ResultBuffer<ffi::S32> stats, int64_t ntx, int64_t max_intersections,
                int64_t max_visible) {
-  const auto cd = counts.dimensions();
-  const auto id = gauss_idx->dimensions();
-  const int64_t n = cd.back();
-  const int64_t slots = id[id.size() - 2], tiles = id.back();
-  const int64_t batch = static_cast<int64_t>(counts.element_count()) / std::max<int64_t>(n, 1);
-  for (int64_t b = 0; b < batch; ++b) {
-    BinOne(t0.typed_data() + 2 * n * b, span.typed_data() + 2 * n * b,
-           counts.typed_data() + n * b, z.typed_data() + n * b, n, ntx, tiles, slots,
-           max_intersections, max_visible, gauss_idx->typed_data() + slots * tiles * b,
-           loads->typed_data() + tiles * b, stats->typed_data() + 3 * b);
-  }
-  return ffi::Error::Success();
+  constexpr const char* kernel = "fd_jax native binning";
+  return Guarded(kernel, [&]() -> ffi::Error {
+    const Dims cd = DimsOf(counts.dimensions()), id = DimsOf(gauss_idx->dimensions());
+    if (cd.empty()) return BadShape(kernel, "counts", cd, "[..., N]");
+    const Dims batch = Batch(cd, 1);
+    const int64_t n = cd.back();
+    if (n > std::numeric_limits<int32_t>::max())
+      return ffi::Error::InvalidArgument(std::string(kernel) + ": " + std::to_string(n) +
+                                         " Gaussians, at most 2^31 - 1 fit int32 lists");
+    for (const auto& [name, dims] : {std::pair{"t0", DimsOf(t0.dimensions())},
+                                     std::pair{"span", DimsOf(span.dimensions())}})
+      if (auto e = Expect(kernel, name, dims, Cat(batch, {n, 2}), "[..., N, 2], N of counts");
+          e.failure())
+        return e;
+    if (auto e = Expect(kernel, "z", DimsOf(z.dimensions()), cd, "[..., N], as counts");
+        e.failure())
+      return e;
+    if (id.size() != batch.size() + 2)
+      return BadShape(kernel, "gauss_idx", id, Str(batch) + " + [C, T]");
+    const int64_t slots = id[id.size() - 2], tiles = id.back();
+    if (auto e = Expect(kernel, "loads", DimsOf(loads->dimensions()), Cat(batch, {tiles}),
+                        "[..., T], T of gauss_idx");
+        e.failure())
+      return e;
+    if (auto e = Expect(kernel, "stats", DimsOf(stats->dimensions()), Cat(batch, {3}), "[..., 3]");
+        e.failure())
+      return e;
+    if (ntx < 1 || tiles % ntx != 0)
+      return ffi::Error::InvalidArgument(std::string(kernel) + ": ntx = " + std::to_string(ntx) +
+                                         " tiles per row does not divide the " +
+                                         std::to_string(tiles) + " tiles of gauss_idx");
+    if (max_intersections < 0 || max_visible < 0)
+      return ffi::Error::InvalidArgument(std::string(kernel) +
+                                         ": max_intersections and max_visible must be >= 0");
+    for (int64_t b = 0; b < Product(batch); ++b) {
+      BinOne(t0.typed_data() + 2 * n * b, span.typed_data() + 2 * n * b,
+             counts.typed_data() + n * b, z.typed_data() + n * b, n, ntx, tiles, slots,
+             max_intersections, max_visible, gauss_idx->typed_data() + slots * tiles * b,
+             loads->typed_data() + tiles * b, stats->typed_data() + 3 * b);
+    }
+    return ffi::Error::Success();
+  });
 }
 
 // ---------------------------------------------------------------------------------
@@ -631,40 +913,75 @@ void ShBackwardOne(int degree, int64_t k_total, const R* sh, const R* dir, const
 
 constexpr int64_t kShBlock = 1024;  // Gaussians per parallel work item
 
+// Checks the SH operands: sh [..., N, K, 3] with K >= (degree + 1)^2, degree 0..3, and
+// each of `same` ([..., N, 3] arrays: dirs, rgb, ...) of sh's batch dims and N.
+ffi::Error CheckSh(const char* kernel, const Dims& sd, int64_t degree,
+                   std::initializer_list<std::pair<const char*, Dims>> same) {
+  if (degree < 0 || degree > 3)
+    return ffi::Error::InvalidArgument(std::string(kernel) + ": SH degree must be in 0..3, got " +
+                                       std::to_string(degree));
+  const int64_t need = (degree + 1) * (degree + 1);
+  if (sd.size() < 3 || sd.back() != 3 || sd[sd.size() - 2] < need)
+    return BadShape(kernel, "sh", sd, "[..., N, K, 3] with K >= (degree + 1)^2 = " +
+                                          std::to_string(need) + " for degree " +
+                                          std::to_string(degree));
+  const Dims want = Cat(Batch(sd, 2), {3});
+  for (const auto& [name, dims] : same)
+    if (auto e = Expect(kernel, name, dims, want, "[..., N, 3], N of sh"); e.failure()) return e;
+  return ffi::Error::Success();
+}
+
 template <ffi::DataType DT>
 ffi::Error ShForward(ffi::Buffer<DT> sh, ffi::Buffer<DT> dirs, ffi::ResultBuffer<DT> rgb,
                      int64_t degree, int64_t num_threads) {
-  const auto sd = sh.dimensions();
-  const int64_t k_total = sd[sd.size() - 2];
-  const int64_t n = static_cast<int64_t>(dirs.element_count()) / 3;  // batch x N
-  const auto* s = sh.typed_data();
-  const auto* d = dirs.typed_data();
-  auto* out = rgb->typed_data();
-  ParallelFor((n + kShBlock - 1) / kShBlock, num_threads, [&](int64_t blk, int64_t) {
-    for (int64_t i = blk * kShBlock; i < std::min(n, (blk + 1) * kShBlock); ++i)
-      ShForwardOne(static_cast<int>(degree), s + i * k_total * 3, d + 3 * i, out + 3 * i);
+  constexpr const char* kernel = "fd_jax native SH colour";
+  return Guarded(kernel, [&]() -> ffi::Error {
+    const Dims sd = DimsOf(sh.dimensions());
+    if (auto e = CheckSh(kernel, sd, degree, {{"dirs", DimsOf(dirs.dimensions())},
+                                              {"rgb", DimsOf(rgb->dimensions())}});
+        e.failure())
+      return e;
+    const int64_t k_total = sd[sd.size() - 2];
+    const int64_t n = static_cast<int64_t>(dirs.element_count()) / 3;  // batch x N
+    const auto* s = sh.typed_data();
+    const auto* d = dirs.typed_data();
+    auto* out = rgb->typed_data();
+    ParallelFor((n + kShBlock - 1) / kShBlock, num_threads, [&](int64_t blk) {
+      for (int64_t i = blk * kShBlock; i < std::min(n, (blk + 1) * kShBlock); ++i)
+        ShForwardOne(static_cast<int>(degree), s + i * k_total * 3, d + 3 * i, out + 3 * i);
+    });
+    return ffi::Error::Success();
   });
-  return ffi::Error::Success();
 }
 
 template <ffi::DataType DT>
 ffi::Error ShBackward(ffi::Buffer<DT> sh, ffi::Buffer<DT> dirs, ffi::Buffer<DT> g_rgb,
                       ffi::ResultBuffer<DT> g_sh, ffi::ResultBuffer<DT> g_dirs,
                       int64_t degree, int64_t num_threads) {
-  const auto sd = sh.dimensions();
-  const int64_t k_total = sd[sd.size() - 2];
-  const int64_t n = static_cast<int64_t>(dirs.element_count()) / 3;
-  const auto* s = sh.typed_data();
-  const auto* d = dirs.typed_data();
-  const auto* g = g_rgb.typed_data();
-  auto* gs = g_sh->typed_data();
-  auto* gd = g_dirs->typed_data();
-  ParallelFor((n + kShBlock - 1) / kShBlock, num_threads, [&](int64_t blk, int64_t) {
-    for (int64_t i = blk * kShBlock; i < std::min(n, (blk + 1) * kShBlock); ++i)
-      ShBackwardOne(static_cast<int>(degree), k_total, s + i * k_total * 3, d + 3 * i,
-                    g + 3 * i, gs + i * k_total * 3, gd + 3 * i);
+  constexpr const char* kernel = "fd_jax native SH colour backward";
+  return Guarded(kernel, [&]() -> ffi::Error {
+    const Dims sd = DimsOf(sh.dimensions());
+    if (auto e = CheckSh(kernel, sd, degree, {{"dirs", DimsOf(dirs.dimensions())},
+                                              {"g_rgb", DimsOf(g_rgb.dimensions())},
+                                              {"g_dirs", DimsOf(g_dirs->dimensions())}});
+        e.failure())
+      return e;
+    if (auto e = Expect(kernel, "g_sh", DimsOf(g_sh->dimensions()), sd, "sh's"); e.failure())
+      return e;
+    const int64_t k_total = sd[sd.size() - 2];
+    const int64_t n = static_cast<int64_t>(dirs.element_count()) / 3;
+    const auto* s = sh.typed_data();
+    const auto* d = dirs.typed_data();
+    const auto* g = g_rgb.typed_data();
+    auto* gs = g_sh->typed_data();
+    auto* gd = g_dirs->typed_data();
+    ParallelFor((n + kShBlock - 1) / kShBlock, num_threads, [&](int64_t blk) {
+      for (int64_t i = blk * kShBlock; i < std::min(n, (blk + 1) * kShBlock); ++i)
+        ShBackwardOne(static_cast<int>(degree), k_total, s + i * k_total * 3, d + 3 * i,
+                      g + 3 * i, gs + i * k_total * 3, gd + 3 * i);
+    });
+    return ffi::Error::Success();
   });
-  return ffi::Error::Success();
 }
 
 }  // namespace
