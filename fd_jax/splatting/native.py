@@ -20,8 +20,8 @@ Which path runs (`backend()`), chosen when a render is traced:
     the kernels cannot be built or JAX does not run on the CPU.
 
 The kernels are compiled on first use with the machine's C++ compiler ($CXX, else g++,
-else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~10
-s, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
+else c++, else clang++; `-O3 -march=native`, the headers of the installed jaxlib), ~20
+s of CPU, into $FD_JAX_CACHE_DIR (default ~/.cache/fd_jax)/native/<hash of source, flags,
 compiler, jax, its FFI headers and CPU>/ and reused from there; `main()` builds them
 ahead of time (`make setup` does). Without a compiler `auto` falls back to the XLA
 paths with one warning. The source compiles without warnings under -Wall -Wextra (the
