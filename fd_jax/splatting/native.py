@@ -32,7 +32,7 @@ Threads (`_threads()`): FD_JAX_NATIVE_THREADS when set, else the CPUs this proce
 run on (os.sched_getaffinity), at most the cgroup CPU quota rounded up (cgroup v2
 `cpu.max`, v1 `cpu.cfs_quota_us / cpu.cfs_period_us`, of the process's cgroup and its
 ancestors: what a container's `--cpus` sets). The backward's memory does not grow with
-the thread count and its gradient is the same bits for every count (native_kernels.cc).
+the thread count and its gradient is the same bits for every count (native_composite.h).
 
 Errors: the kernels check every operand's shape and the SH degree, and turn any C++
 exception (a failed allocation, a failure in any of their threads) into an XLA error
@@ -65,7 +65,7 @@ from fd_jax.splatting import sh as sh_lib
 __all__ = ["backend", "available", "build", "bin_gaussians", "forward", "backward",
            "sh_to_color", "NativeBuildError"]
 
-SOURCE = pathlib.Path(__file__).with_name("native_kernels.cc")
+SOURCE = pathlib.Path(__file__).with_name("native_kernels.cc")  # includes native_*.h beside it
 _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-Wall",
           "-Wextra", "-Wno-psabi")
 # Where the cgroup CPU quota is read (module attributes so tests can point them at fakes).
@@ -130,8 +130,10 @@ def build(verbose: bool = False, extra_flags: tuple[str, ...] = ()) -> pathlib.P
   except (OSError, subprocess.SubprocessError) as e:
     raise NativeBuildError(f"cannot run the C++ compiler {cxx}: {e}") from e
   headers = sorted(pathlib.Path(include, "xla", "ffi", "api").glob("*.h"))
+  parts = sorted(SOURCE.parent.glob("native_*.h"))  # the source's own headers
   key = hashlib.sha256("\n".join([
-      SOURCE.read_text(), " ".join(flags), cxx, *version, jax.__version__,
+      SOURCE.read_text(), *(h.read_text() for h in parts), " ".join(flags), cxx, *version,
+      jax.__version__,
       *(h.read_text(errors="replace") for h in headers), _cpu_signature(),
       platform.machine()]).encode()).hexdigest()[:16]
   out_dir = _cache_dir() / key
