@@ -18,7 +18,7 @@ from configs import default
 
 def method(kind: str, **pipeline) -> ml_collections.ConfigDict:
   """An evaluation method: a `kind` (pipeline, r0_only, warp_inpaint_2d,
-  warp_homography) and overrides of the `pipeline` config as nested dicts, e.g.
+  warp_homography, warp_depth_2d) and overrides of the `pipeline` config as nested dicts, e.g.
   `method("pipeline", depth=dict(align=False))`."""
   return ml_collections.ConfigDict({"kind": kind, "pipeline": pipeline})
 
@@ -45,13 +45,16 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # r0_only (R0 of the configured predictor rendered, holes left; `flash3d_only` is its
   # deprecated old name), warp_inpaint_2d (R0 rendered at each angle,
   # holes inpainted), warp_homography (I0 at its own resolution warped exactly by the
-  # rotation's homography K R K^-1, holes inpainted by the same inpainter and prompt).
+  # rotation's homography K R K^-1, holes inpainted by the same inpainter and prompt),
+  # warp_depth_2d (I0 at the working resolution forward-warped through its depth with a
+  # z-buffer, holes inpainted likewise; exact for translations too).
   c.variants = ml_collections.ConfigDict()
   v = c.variants
   v.flashdreamer = method("pipeline")
   v.r0_only = method("r0_only")
   v.warp_inpaint_2d = method("warp_inpaint_2d")
   v.warp_homography = method("warp_homography")
+  v.warp_depth_2d = method("warp_depth_2d")
   v.step5 = method("pipeline", schedule=dict(preset="outward5"))  # 5 degree increments
   v.no_optimise = method("pipeline", optimise=dict(enabled=False))  # merge without Adam
   v.no_align = method("pipeline", depth=dict(align=False))
@@ -73,6 +76,15 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
   c.eval.shard_index = 0  # This process evaluates scenes shard_index, +num_shards, ...
   c.eval.num_shards = 1
+
+  # Multi-view consistency of each method's views (fd_jax.evaluation.view_consistency):
+  # pairs of consecutive evaluation views in ascending angle order.
+  c.consistency = ml_collections.ConfigDict()
+  c.consistency.enabled = True
+  c.consistency.erode_px = 2  # Erosion of the counted reprojection mask (pixels).
+  c.consistency.rel_tol = 0.02  # Relative depth agreement of the occlusion test.
+  c.consistency.border_px = 15  # Frame border cropped from the flow EPE (WorldScore's).
+  c.consistency.dis_preset = "medium"  # OpenCV DIS flow preset: ultrafast, fast, medium.
 
   c.metrics = ml_collections.ConfigDict()
   # Features of FID/KID: inception_fid (needs the [metrics] extra), auto (inception_fid

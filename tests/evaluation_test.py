@@ -7,10 +7,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from scipy import ndimage
+
 from configs import default, eval_replica20, eval_synthetic
-from fd_jax.data import replica
+from fd_jax import backends
+from fd_jax.completion import reproject
+from fd_jax.data import inputs, replica
 from fd_jax.errors import UserError
+from fd_jax.evaluation import consistency, metrics, view_consistency
 from fd_jax.evaluation import runner as evaluation
+from fd_jax.splatting import camera
 
 
 def _eval_config(variant=None):
@@ -212,27 +218,58 @@ def test_check_dataset_captions(tmp_path):
     evaluation.check_dataset(str(tmp_path), ["1", "2"], replica.ANGLES, captions=True)
 
 
-def test_baselines_on_a_tiny_scene(tmp_path):
-  # r0_only and warp_inpaint_2d end to end on one small synthetic scene: images at
-  # the ground-truth size, the hole black for r0_only and filled by the 2-D baseline.
-  data = tmp_path / "data"
+TINY_ANGLES = [-30.0, -20.0, 20.0]
+SETTINGS = view_consistency.ConsistencySettings(erode_px=2, rel_tol=0.02, border_px=15,
+                                                dis_preset="medium")
+
+
+def _noise_inpainter(config):
+  """A deliberately inconsistent 2D method's inpainter: uniform noise of its seed (one
+  per view) in the hole."""
+  del config
+  def fill(image, mask, *, prompt="", seed=0):
+    del prompt
+    noise = np.random.default_rng(seed).uniform(size=np.shape(image)).astype(np.float32)
+    return np.where(np.asarray(mask)[..., None], noise, image)
+  return fill
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+  """r0_only, the three 2D baselines and a per-view noise fill (`noisy`, warp_homography
+  with `_noise_inpainter`) on one small synthetic scene (the 120x68 ground truth and 64x36
+  working size of tests/evaluate_test.py), with consistency."""
+  tmp = tmp_path_factory.mktemp("tiny")
+  data, w = tmp / "data", tmp / "w"
   replica.write_synthetic_suite(str(data), [5], width=120, height=68, supersample=1)
   c = _eval_config("smoke")
   with c.unlocked():
     c.pipeline.input.width, c.pipeline.input.height = 64, 36
-  ev = evaluation.SceneEvaluator(str(data), str(tmp_path / "w"), [-30.0, 20.0],
+  ev = evaluation.SceneEvaluator(str(data), str(w), TINY_ANGLES, consistency=SETTINGS,
                                  log=lambda m: None)
   recs = {}
-  for name in ("r0_only", "warp_inpaint_2d", "warp_homography"):
-    m = evaluation.method_from_config(name, eval_replica20.method(name))
-    recs[name] = ev.run(c.pipeline, m, "5", seed=0)
-    for a in (-30.0, 20.0):
-      path = evaluation.result_path(str(tmp_path / "w"), name, a, "5")
-      assert Image.open(path).size == (120, 68)
-  only = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "r0_only",
-                                                      -30.0, "5")))
-  warp = np.asarray(Image.open(evaluation.result_path(str(tmp_path / "w"), "warp_inpaint_2d",
-                                                      -30.0, "5")))
+  with pytest.MonkeyPatch.context() as mp:
+    mp.setitem(backends.INPAINTERS, "noise", _noise_inpainter)
+    for name in ("r0_only", "warp_inpaint_2d", "warp_homography", "warp_depth_2d", "noisy"):
+      spec = (eval_replica20.method("warp_homography", inpaint=dict(backend="noise"))
+              if name == "noisy" else eval_replica20.method(name))
+      recs[name] = ev.run(c.pipeline, evaluation.method_from_config(name, spec), "5", seed=0)
+  return {"data": data, "w": w, "recs": recs, "evaluator": ev, "config": c}
+
+
+def _result(tiny, name, angle):
+  path = evaluation.result_path(str(tiny["w"]), name, angle, "5")
+  return np.asarray(Image.open(path), np.float32) / 255.0
+
+
+def test_baselines_on_a_tiny_scene(tiny):
+  # r0_only and warp_inpaint_2d end to end on one small synthetic scene: images at
+  # the ground-truth size, the hole black for r0_only and filled by the 2-D baseline.
+  data, w, recs = tiny["data"], str(tiny["w"]), tiny["recs"]
+  for name in recs:
+    for a in TINY_ANGLES:
+      assert Image.open(evaluation.result_path(w, name, a, "5")).size == (120, 68)
+  only, warp = _result(tiny, "r0_only", -30.0), _result(tiny, "warp_inpaint_2d", -30.0)
   hole_frac = recs["r0_only"]["angles"]["-30"]["hole_fraction"]
   assert 0.15 < hole_frac < 0.6  # the left part of a -30 degree view is unseen
   assert (only.max(-1) == 0).mean() > 0.5 * hole_frac  # left black
@@ -252,8 +289,79 @@ def test_baselines_on_a_tiny_scene(tmp_path):
   assert recs["r0_only"]["caption"] == json.loads(
       (data / "input" / "image_prompt_mapping.json").read_text())["5_4.jpg"]
   # A record makes a re-run skip the work.
-  mtime = os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "r0_only", "5"))
-  ev.run(c.pipeline, evaluation.method_from_config("r0_only", eval_replica20.method("r0_only")),
-         "5", seed=0)
-  assert os.path.getmtime(evaluation.record_path(str(tmp_path / "w"), "r0_only",
-                                                 "5")) == mtime
+  mtime = os.path.getmtime(evaluation.record_path(w, "r0_only", "5"))
+  tiny["evaluator"].run(tiny["config"].pipeline, evaluation.method_from_config(
+      "r0_only", eval_replica20.method("r0_only")), "5", seed=0)
+  assert os.path.getmtime(evaluation.record_path(w, "r0_only", "5")) == mtime
+
+
+def test_records_carry_consistency_of_consecutive_views_in_angle_order(tiny):
+  for name, rec in tiny["recs"].items():
+    c = rec["consistency"]
+    assert c["pairs"] == ["-30/-20", "-20/+20"], name
+    assert set(c["reprojection"]) == set(c["pairs"])
+    assert set(c["flow_epe"]) == set(c["pairs"]) | {"mean"}
+    assert c["flow_epe"]["mean"] == pytest.approx(np.mean([c["flow_epe"][p] for p in c["pairs"]]))
+    # -20 and +20 share no ray that I0 did not see: nothing to count, None (never NaN).
+    assert c["reprojection"]["-20/+20"] == {"psnr": None, "pixels": 0}, name
+  for name in ("warp_inpaint_2d", "warp_homography", "warp_depth_2d", "noisy"):
+    cell = tiny["recs"][name]["consistency"]["reprojection"]["-30/-20"]
+    assert cell["pixels"] > 100 and np.isfinite(cell["psnr"]), name
+  # R0 has no surface where it left the hole: nothing of its own to agree on.
+  assert tiny["recs"]["r0_only"]["consistency"]["reprojection"]["-30/-20"]["pixels"] < 20
+
+
+def test_per_view_noise_is_far_less_consistent_than_one_fill(tiny):
+  recs = tiny["recs"]
+  psnr = {m: recs[m]["consistency"]["reprojection"]["-30/-20"]["psnr"] for m in recs
+          if m != "r0_only"}
+  assert psnr["noisy"] < 12.0  # uniform noise against independent noise: ~7.8 dB
+  for m in ("warp_inpaint_2d", "warp_homography", "warp_depth_2d"):
+    assert psnr[m] > psnr["noisy"] + 10, psnr  # measured 44-47 dB against 9 dB
+  epe = {m: recs[m]["consistency"]["flow_epe"]["-30/-20"] for m in psnr}
+  assert epe["noisy"] > 1.5 * max(epe[m] for m in epe if m != "noisy"), epe
+
+
+def test_the_consistency_pairs_recomputed_from_the_saved_images(tiny):
+  """The homography pair of warp_homography, from its saved views and the rays I0 saw."""
+  rec = tiny["recs"]["warp_homography"]["consistency"]["reprojection"]["-30/-20"]
+  cam = inputs.dataset_camera(tiny["config"].pipeline.input, 120, 68)
+  ca, cb = camera.rotate_yaw(cam, -30.0), camera.rotate_yaw(cam, -20.0)
+  unseen = reproject.unseen_by([cam], cb)
+  got = consistency.rotation_consistency(_result(tiny, "warp_homography", -30.0), ca,
+                                         _result(tiny, "warp_homography", -20.0), cb,
+                                         unseen, erode_px=2)
+  # R0's hole (rendered alpha) and the exact unseen rays differ along the edge only.
+  assert got.count == pytest.approx(rec["pixels"], rel=0.15)
+  assert got.psnr == pytest.approx(rec["psnr"], abs=1.0)
+
+
+def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
+  """On a pure rotation warp_depth_2d is the exact homography warp of the working image
+  where I0 saw the view (depth cancels); at 64x36 it scores below warp_homography, which
+  warps I0 at 120x68."""
+  recs = tiny["recs"]
+  cfg = evaluation.apply_overrides(tiny["config"].pipeline, [])
+  with cfg.unlocked():
+    cfg.input.dataset, cfg.input.scene = str(tiny["data"]), "5"
+  view = inputs.load_input(cfg.input, [])
+  cam = inputs.dataset_camera(cfg.input, 120, 68)
+  got = {}
+  for a in TINY_ANGLES:
+    k = evaluation.angle_key(a)
+    target = camera.rotate_yaw(cam, a)
+    reference, seen = reproject.warp_rotation(view.image, view.camera, target)
+    seen = ndimage.binary_erosion(seen, iterations=3)  # past the dilated hole
+    assert seen.mean() > 0.3
+    got[k] = float(metrics.psnr(_result(tiny, "warp_depth_2d", a), reference, seen))
+    # Measured 32.8-33.9 dB (a tent splat of the 2x upsampled image against a bicubic
+    # warp), R0's splat (warp_inpaint_2d) 28.6-29.6 dB.
+    assert got[k] > 31.0, (k, got)
+    assert got[k] > float(metrics.psnr(_result(tiny, "warp_inpaint_2d", a), reference,
+                                       seen)) + 2.0, k
+    # Against the truth: 0.03-0.44 dB below warp_homography.
+    assert (recs["warp_homography"]["angles"][k]["psnr"] - 0.6
+            < recs["warp_depth_2d"]["angles"][k]["psnr"]
+            < recs["warp_homography"]["angles"][k]["psnr"]), k
+  assert recs["warp_depth_2d"]["kind"] == "warp_depth_2d"
+  assert recs["warp_depth_2d"]["label"] == "warp_depth_2d"

@@ -30,6 +30,11 @@ Why a 2x2 tent and not a nearest-pixel splat:
 `hole` is the set of target pixels that nothing landed on (no contribution at all); the
 image and depth are 0 there. The hole is what the inpainter fills.
 
+A target much larger than the source (a 128x72 working image scored at 1200x680) would
+magnify past the tent's 2x and crack: `upsampled_source` first resizes the source by the
+integer factor that brings it to at least the target's size (image bilinear, depth
+nearest, so no depth is invented between surfaces; intrinsics `camera.resize`).
+
 A 2D method has no depth where it inpainted, yet that is where its views' consistency is in
 question. `fill_hole_depth` gives the hole a depth, biased to the background: each hole
 pixel takes the farthest of the nearest valid depths to its left, right, top and bottom
@@ -41,11 +46,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["DepthWarp", "warp_depth_2d", "fill_hole_depth"]
+__all__ = ["DepthWarp", "warp_depth_2d", "upsampled_source", "fill_hole_depth"]
 
 
 class DepthWarp(NamedTuple):
@@ -128,6 +134,21 @@ def warp_depth_2d(image, depth, src_cam: camera_lib.Camera, dst_cam: camera_lib.
   acc[1:] /= np.where(covered, acc[0], 1.0)
   return DepthWarp(np.moveaxis(acc[1:4], 0, -1).reshape(ht, wt, 3).astype(np.float32),
                    acc[4].reshape(ht, wt).astype(np.float32), ~covered.reshape(ht, wt))
+
+
+def upsampled_source(image, depth, src_cam: camera_lib.Camera, dst_cam: camera_lib.Camera):
+  """(image, depth, camera) of the source resized by the smallest integer factor k that
+  makes it at least `dst_cam`'s width and height (k = 1: returned as given)."""
+  image = np.asarray(image, np.float32)
+  depth = np.asarray(depth, np.float32)
+  h, w = depth.shape
+  k = max(1, int(np.ceil(max(dst_cam.width / w, dst_cam.height / h) - 1e-9)))
+  if k == 1:
+    return image, depth, src_cam
+  size = (w * k, h * k)
+  return (cv2.resize(image, size, interpolation=cv2.INTER_LINEAR),
+          cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST),
+          camera_lib.resize(src_cam, w * k, h * k))
 
 
 def _nearest_valid(depth: np.ndarray, valid: np.ndarray, reverse: bool) -> np.ndarray:

@@ -1,7 +1,9 @@
 """report.html of an evaluation workdir: the tables, the plot and every image, one file.
 
   W/report.html   per-metric tables (methods x angles, best of each column in bold, n per
-                  cell), plot.png, and per scene a grid: ground truth and every method
+                  cell), the multi-view consistency tables when the table has them
+                  (methods x view pairs: reprojection PSNR, flow EPE), plot.png, and per
+                  scene a grid: ground truth and every method
                   (rows) at every angle (columns), each method's PSNR (dB) under its image.
 Self-contained: every image is embedded as a data URI (thumbnails `thumb_width` px wide;
 the plot at full size), so the file opens from the file system, needs no network and
@@ -91,6 +93,35 @@ def _metric_tables(table: dict, labels: dict) -> list[str]:
   return ["<div class=\"metrics\">"] + out + ["</div>"]
 
 
+def _consistency_tables(consistency: dict, labels: dict) -> list[str]:
+  out = ["<h2>Multi-view consistency</h2>",
+         "<p>Pairs of consecutive views in angle order. Reprojection PSNR: one view warped "
+         "into the other, over the pixels both show and I0 did not (eroded); n = scenes with "
+         "such pixels. Flow EPE: forward-backward DIS optical flow end-point error, the "
+         "frame border cropped. Means over the scenes.</p>", "<div class=\"metrics\">"]
+  for key, title, unit, lower in records_lib.CONSISTENCY_MEASURES:
+    columns, rows = records_lib.consistency_rows(consistency, key)
+    best = records_lib.best_per_column(rows, columns, lower=lower)
+    out += [f"<div><h3>{html.escape(title)} ({unit}, {'lower' if lower else 'higher'} is "
+            "better)</h3>", f"<table class=\"consistency\" data-measure=\"{key}\">"
+            "<tr><th>method</th>" + "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+            + "</tr>"]
+    for m, row in rows.items():
+      cells = []
+      for c in columns:
+        v = row.get(c)
+        text = html.escape(records_lib.fmt(key, v))
+        if v is not None and v == best.get(c):
+          text = f"<b>{text}</b>"
+        n = (consistency[m]["reprojection"][c]["n"] if key == "reprojection" and c in
+             consistency[m]["reprojection"] else consistency[m]["n"])
+        cells.append(f"<td>{text}<span class=\"n\">n={int(n)}</span></td>")
+      out.append(f"<tr><td>{html.escape(records_lib.row_name(m, labels))}</td>"
+                 f"{''.join(cells)}</tr>")
+    out.append("</table></div>")
+  return out + ["</div>"]
+
+
 def _figure(uri, link, alt, caption):
   if uri is None:
     return f"<td><span class=\"missing\">missing</span><br>{caption}</td>"
@@ -139,6 +170,8 @@ def _scene_grids(workdir, table, records, labels, thumb_width) -> list[str]:
 def to_html(workdir: str, table: dict, *, extractor: str | None = "inception_fid",
             thumb_width: int = 192) -> str:
   """The report page of `table` (from `fd_jax.evaluation.table.assemble`) over `workdir`."""
+  consistency = table.get(records_lib.CONSISTENCY)
+  table = records_lib.angle_table(table)
   methods = list(table)
   records = records_lib.load_records(workdir, methods)
   labels = records_lib.method_labels(records)
@@ -154,6 +187,8 @@ def to_html(workdir: str, table: dict, *, extractor: str | None = "inception_fid
            "compare rows of the same n, and read KID beside it.</p>",
            "<h2>Per-angle tables</h2>"]
   parts += _metric_tables(table, labels)
+  if consistency:
+    parts += _consistency_tables(consistency, labels)
   plot = os.path.join(workdir, "plot.png")
   if os.path.isfile(plot):
     parts += ["<h2>Plot</h2>",

@@ -10,7 +10,8 @@ record means the (method, scene) is complete and a re-run skips it):
   W/features/{extractor}/{m}/{s}.npz       features [angles, d] of those images
   W/features/{extractor}/_gt/{s}.npz       features of the ground truth
   W/records/{m}/{s}.json                   {"angles": {a: {psnr, ssim, psnr_hole,
-                                            hole_fraction, clip}}, "caption", "timing_s"}
+                                            hole_fraction, clip}}, "consistency",
+                                            "caption", "timing_s"}
   W/runs/{m}/{s}/                          the pipeline's own workdir (pipeline methods)
 
 Method kinds (`Method.kind`):
@@ -23,8 +24,19 @@ Method kinds (`Method.kind`):
                    deprecated alias (kind and method name) that warns.
   warp_inpaint_2d  no 3D merge: R0's render at each angle with its hole inpainted
                    directly (the pipeline's inpainter and prompt), angle by angle.
+  warp_homography  I0 at its own resolution warped exactly by the rotation's homography,
+                   the uncovered part (dilated by `mask.dilate_px`) inpainted likewise.
+  warp_depth_2d    I0 at the working resolution forward-warped through its depth (the
+                   depth R0 was placed on) with a z-buffer (`depth_warp.warp_depth_2d`,
+                   contributions within `reproject.rel_tol` blended; upsampled first when
+                   the view is larger), the hole dilated and inpainted likewise.
+The 2D kinds seed the inpainter per angle from `seed` (fold_in of the angle's index).
 The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
 `mask.alpha_threshold`), the same region for every method of a scene.
+With consistency settings (`config.consistency.enabled`), each record also holds the
+multi-view consistency of the method's views in ascending angle order
+(`fd_jax.evaluation.view_consistency`): the 3D kinds through their rendered depth, the 2D
+kinds through the exact homography (pure rotations) or I0's depth carried to the view.
 `fd_jax.evaluation.table` turns the records into the table.
 """
 
@@ -47,8 +59,9 @@ from fd_jax.data import inputs, replica
 from fd_jax.data import io as io_lib
 from fd_jax.errors import UserError
 from fd_jax.progress import ProgressLog
-from fd_jax.evaluation import metrics
+from fd_jax.evaluation import depth_warp, metrics
 from fd_jax.evaluation import table as eval_table
+from fd_jax.evaluation import view_consistency
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
 from fd_jax.splatting import camera as camera_lib
 
@@ -56,7 +69,8 @@ __all__ = ["KINDS", "DEPRECATED", "Method", "method_label", "method_from_config"
            "methods_from_config", "apply_overrides", "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
            "record_path", "result_path", "feature_path"]
 
-KINDS = ("pipeline", "r0_only", "warp_inpaint_2d", "warp_homography")
+KINDS = ("pipeline", "r0_only", "warp_inpaint_2d", "warp_homography", "warp_depth_2d")
+_2D_KINDS = ("warp_inpaint_2d", "warp_homography", "warp_depth_2d")
 # Old names (of a kind and of the configs' method) -> the new ones; they warn.
 DEPRECATED = {"flash3d_only": "r0_only"}
 
@@ -130,6 +144,9 @@ def methods_from_config(config) -> list[Method]:
         raise UserError(f"config.methods lists {n} twice (once as its old name)")
     if n not in config.variants:
       raise UserError(f"unknown method {n!r}; the config defines {', '.join(config.variants)}")
+    if n == eval_table.CONSISTENCY:
+      raise UserError(f"a method cannot be named {n!r} (table.json keeps the consistency "
+                      "under that key); rename the variant")
     m = method_from_config(n, config.variants[n])
     apply_overrides(config.pipeline, m.overrides)  # checks every key now
     out.append(m)
@@ -239,15 +256,17 @@ class SceneEvaluator:
 
   `extractors`: {name: FeatureExtractor} for the distribution metrics (features of the
   results and of the ground truth are saved for `eval_table`); `clip`: a
-  `features.CLIPEmbedder` or None (then records hold no clip score).
+  `features.CLIPEmbedder` or None (then records hold no clip score); `consistency`: a
+  `view_consistency.ConsistencySettings` or None (then records hold no consistency).
   """
 
   def __init__(self, root: str, workdir: str, angles, *, extractors=None, clip=None,
-               log=print):
+               consistency=None, log=print):
     self.root, self.workdir = root, workdir
     self.angles = [float(a) for a in angles]
     self.extractors = dict(extractors or {})
     self.clip = clip
+    self.consistency = consistency
     self.log = log
     self._truth = {}
     self._renderers = {}  # one per render settings: compiled functions are shared
@@ -282,8 +301,8 @@ class SceneEvaluator:
     return [camera_lib.rotate_yaw(cam, a) for a in self.angles]
 
   def _initial(self, cfg, view):
-    scene0, _ = stages.initial_scene(cfg, view, stages.make_predictor(cfg))
-    return scene0
+    """(R0, I0's depth it was placed on)."""
+    return stages.initial_scene(cfg, view, stages.make_predictor(cfg))
 
   def run(self, pipeline_config, method: Method, scene: str, *, seed: int) -> dict:
     """Evaluates one method on one scene (skipped when its record exists)."""
@@ -307,25 +326,41 @@ class SceneEvaluator:
       view = inputs.load_input(cfg.input, [])
       caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
                                       cfg)(view.image, image_name=view.name)
-      r0 = self._initial(cfg, view)
+      r0, depth0 = self._initial(cfg, view)
       final = None
+    carried = None  # I0 forward-warped to each view (its image, depth and hole)
+    if method.kind == "warp_depth_2d" or (self.consistency is not None
+                                          and method.kind in _2D_KINDS
+                                          and not _all_rotations(cams)):
+      src = depth_warp.upsampled_source(view.image, depth0, view.camera, cams[0])
+      carried = [depth_warp.warp_depth_2d(*src, cam, rel_tol=float(cfg.reproject.rel_tol))
+                 for cam in cams]
     inpainter = None
     if method.kind == "warp_homography":  # I0 at its own resolution, warped exactly
       native = io_lib.load_image(replica.paths(self.root, scene)["input"])
       cam_native = inputs.dataset_camera(cfg.input, native.shape[1], native.shape[0])
-    if method.kind in ("warp_inpaint_2d", "warp_homography"):
+    if method.kind in _2D_KINDS:
       inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend,
                                         cfg)
-    images, holes = [], []
+    images, holes, depths = [], [], []
     key = jax.random.PRNGKey(int(seed))
     for i, cam in enumerate(cams):
       out0 = renderer(r0, cam)
       holes.append(~np.asarray(masking.coverage_mask(out0.alpha,
                                                      threshold=cfg.mask.alpha_threshold)))
       if method.kind == "pipeline":
-        image = renderer(final, cam).rgb
+        out = renderer(final, cam)
+        image = out.rgb
+        depths.append(out.depth)  # expected depth / alpha
       elif method.kind == "r0_only":
         image = out0.rgb
+        depths.append(out0.depth)
+      elif method.kind == "warp_depth_2d":
+        hole = np.asarray(masking.dilate(carried[i].hole, pixels=int(cfg.mask.dilate_px)))
+        s = stages.host_seed(jax.random.fold_in(key, i))
+        image = np.where(hole[..., None],
+                         inpainter(carried[i].image, hole, prompt=caption, seed=s),
+                         carried[i].image)
       elif method.kind == "warp_homography":
         warped, seen = reproject.warp_rotation(native, cam_native, cam)
         hole = np.asarray(masking.dilate(~seen, pixels=int(cfg.mask.dilate_px)))
@@ -342,6 +377,11 @@ class SceneEvaluator:
     # What is scored is what is saved: 8-bit images.
     images = np.round(images * 255.0).astype(np.float32) / 255.0
     record = self._score(scene, images, holes, caption)
+    if self.consistency is not None:
+      if method.kind in _2D_KINDS:  # I0's depth carried to the view, filled in its hole
+        depths = None if carried is None else [
+            depth_warp.fill_hole_depth(c.depth, c.hole) for c in carried]
+      record["consistency"] = self._consistency(method.kind, images, cams, holes, depths)
     record["caption"] = caption
     record["kind"] = method.kind
     record["label"] = method_label(method, cfg)
@@ -358,6 +398,15 @@ class SceneEvaluator:
     self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
              + " ".join(_fmt_db(record["angles"][angle_key(a)]["psnr"]) for a in self.angles))
     return record
+
+  def _consistency(self, kind, images, cams, holes, depths) -> dict | None:
+    """`view_consistency.view_consistency` of the views in ascending angle order."""
+    order = sorted(range(len(self.angles)), key=lambda i: self.angles[i])
+    pick = lambda xs: None if xs is None else [xs[i] for i in order]
+    return view_consistency.view_consistency(
+        [angle_key(self.angles[i]) for i in order], pick(list(images)), pick(cams),
+        pick(holes), depths=pick(depths), homography_for_rotations=kind in _2D_KINDS,
+        settings=self.consistency)
 
   def _score(self, scene, images, holes, caption) -> dict:
     truth = self.truth(scene)
@@ -378,6 +427,11 @@ class SceneEvaluator:
       }
       per_angle[angle_key(a)] = entry
     return {"angles": per_angle}
+
+
+def _all_rotations(cams) -> bool:
+  """Whether every camera shares the first one's centre (each pair is a pure rotation)."""
+  return all(view_consistency.same_centre(cams[0], c) for c in cams[1:])
 
 
 # -- the whole evaluation ---------------------------------------------------------------
@@ -443,7 +497,8 @@ def run(config, workdir: str) -> dict | None:
   mine = shard(scenes, index, num)
   captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
   needs_captions = any(c.backend == "mapping" and not c.mapping_file for c in captioning)
-  check_dataset(root, mine, angles, captions=needs_captions)
+  size = check_dataset(root, mine, angles, captions=needs_captions)
+  settings = view_consistency.settings_from_config(config.consistency, frame_size=size)
   log = ProgressLog(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"))
 
   extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
@@ -455,7 +510,8 @@ def run(config, workdir: str) -> dict | None:
   io_lib.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
-  evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip, log=log)
+  evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip,
+                             consistency=settings, log=log)
   for k, s in enumerate(mine, start=1):
     for m in methods:
       evaluator.run(config.pipeline, m, s, seed=int(config.seed))

@@ -11,6 +11,17 @@ plot.png and report.html (`fd_jax.evaluation.report`: the tables, the plot and e
              hole (pixels the input-only scene R0 does not cover).
 With n of a few tens FID is biased upward (its bias falls like 1/n) and only
 comparable between rows of the same n: KID, unbiased, is given beside it.
+
+When records hold a `consistency` (`fd_jax.evaluation.view_consistency`), the table has
+one more top-level key, `consistency` (no method may take that name):
+
+  table["consistency"][method] = {
+      "n": scenes with a consistency, "pairs": [pair keys, '-30/-20', ...],
+      "reprojection": {pair: {"psnr": mean over the scenes with pixels to count (dB),
+                              "n": those scenes, "pixels": mean count over all n}},
+      "flow_epe": {pair: mean over the scenes (px), "mean": mean of the scenes' means}}
+Methods whose records have none (older runs) are left out; without any the key is absent.
+A value that cannot be computed is None, never NaN.
 """
 
 from __future__ import annotations
@@ -25,10 +36,13 @@ from fd_jax.errors import UserError
 from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout
 from fd_jax.evaluation import report
-from fd_jax.evaluation.records import (LOWER_IS_BETTER, METRICS, fmt, load_records,
-                                       method_labels, row_name)
+from fd_jax.evaluation.records import (CONSISTENCY, CONSISTENCY_MEASURES, LOWER_IS_BETTER,
+                                       METRICS, angle_table, best_per_column,
+                                       consistency_rows, fmt,
+                                       load_records, method_labels, row_name)
 
-__all__ = ["METRICS", "load_records", "expected_scenes", "assemble", "write_table", "to_markdown", "plot"]
+__all__ = ["METRICS", "CONSISTENCY", "load_records", "expected_scenes", "assemble",
+           "assemble_consistency", "write_table", "to_markdown", "plot"]
 
 def _features(workdir, extractor, method, scenes):
   """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
@@ -96,14 +110,63 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
         cell["fid"] = dm.frechet_distance_features(real[:, i], fake[:, i])
         cell["kid"], cell["kid_std"] = dm.kid(real[:, i], fake[:, i])
       table[m][k] = cell
+  consistency = assemble_consistency(records, all_scenes)
+  if consistency:
+    table[CONSISTENCY] = consistency
   return table
+
+
+def assemble_consistency(records: dict, scenes) -> dict:
+  """table["consistency"] (module doc) of `load_records`' output over `scenes`."""
+  out = {}
+  for m, recs in records.items():
+    got = [recs[s][CONSISTENCY] for s in scenes if s in recs and recs[s].get(CONSISTENCY)]
+    if not got:
+      continue
+    pairs = []
+    for g in got:
+      pairs += [p for p in g["pairs"] if p not in pairs]
+    reprojection = {}
+    for p in pairs:
+      cells = [g["reprojection"][p] for g in got if p in g["reprojection"]]
+      psnrs = [c["psnr"] for c in cells if c["psnr"] is not None]
+      reprojection[p] = {"psnr": _mean(psnrs), "n": len(psnrs),
+                         "pixels": _mean([c["pixels"] for c in cells])}
+    flow = {p: _mean([g["flow_epe"].get(p) for g in got]) for p in pairs}
+    flow["mean"] = _mean([g["flow_epe"]["mean"] for g in got])
+    out[m] = {"n": len(got), "pairs": pairs, "reprojection": reprojection, "flow_epe": flow}
+  return out
+
+
+def _consistency_markdown(consistency: dict, labels) -> list[str]:
+  lines = ["", "Multi-view consistency (pairs of consecutive views in angle order): "
+           "reprojection PSNR of one view warped into the other over the pixels both show "
+           "and I0 did not (eroded), and the forward-backward DIS flow EPE (frame border "
+           "`consistency.border_px` cropped). Means over the scenes."]
+  for key, title, unit, lower in CONSISTENCY_MEASURES:
+    columns, rows = consistency_rows(consistency, key)
+    best = best_per_column(rows, columns, lower=lower)
+    lines += ["", f"**consistency: {title}** ({unit}, {'lower' if lower else 'higher'} is "
+              "better)", "", "| method | " + " | ".join(columns) + " |",
+              "| --- |" + " ---: |" * len(columns)]
+    for m, row in rows.items():
+      cells = []
+      for c in columns:
+        v = row.get(c)
+        text = fmt(key, v)
+        cells.append(f"**{text}**" if v is not None and v == best.get(c) else text)
+      lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
+  return lines
 
 
 def to_markdown(table: dict, *, extractor: str | None = "inception_fid",
                 labels: dict | None = None) -> str:
   """The paper's Table 1 layout (methods as rows, angles as column groups) + one table
-  per metric (methods x angles, the best value of each column in bold). `labels`
-  ({method: label}, `records.method_labels`) name the rows beside the methods."""
+  per metric (methods x angles, the best value of each column in bold), then the
+  consistency tables when the table has them. `labels` ({method: label},
+  `records.method_labels`) name the rows beside the methods."""
+  consistency = table.get(CONSISTENCY)
+  table = angle_table(table)
   methods = list(table)
   angles = list(next(iter(table.values())))
   n = {table[m][a]["n"] for m in methods for a in angles}
@@ -134,6 +197,8 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid",
         s = fmt(name, v)
         cells.append(f"**{s}**" if v is not None and len(methods) > 1 and v == best.get(a) else s)
       lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
+  if consistency:
+    lines += _consistency_markdown(consistency, labels)
   return "\n".join(lines) + "\n"
 
 
@@ -146,6 +211,7 @@ def plot(table: dict, path: str, *, labels: dict | None = None) -> None:
   """Each metric against angle (2 x 3 panels), one line per method, as a PNG (the legend
   names the rows as `to_markdown` does)."""
   from PIL import Image, ImageDraw  # pylint: disable=g-import-not-at-top
+  table = angle_table(table)
   methods = list(table)
   angles = list(next(iter(table.values())))
   xs = [float(a) for a in angles]
@@ -197,7 +263,7 @@ def plot(table: dict, path: str, *, labels: dict | None = None) -> None:
 def write_table(workdir: str, table: dict, *, extractor: str | None = "inception_fid") -> None:
   """table.json, table.md, plot.png and report.html in `workdir`."""
   io_lib.save_json(os.path.join(workdir, "table.json"), table)
-  labels = method_labels(load_records(workdir, list(table)))
+  labels = method_labels(load_records(workdir, list(angle_table(table))))
   with io_lib.atomic_write(os.path.join(workdir, "table.md"), "w") as f:
     f.write(to_markdown(table, extractor=extractor, labels=labels))
   plot(table, os.path.join(workdir, "plot.png"), labels=labels)
