@@ -149,3 +149,81 @@ def test_rows_carry_the_records_labels(tmp_path):
   html = (tmp_path / "report.html").read_text()
   assert "r0_only: R0 only (geometric)" in html
   assert json.loads((tmp_path / "table.json").read_text()).keys() == {"r0_only", "b"}
+
+
+def _with_consistency(workdir, method, scene, psnrs, epes, pixels=(400, 0)):
+  """Adds a hand-written `consistency` (two pairs) to a record `_write` made."""
+  path = evaluation.record_path(workdir, method, scene)
+  rec = json.loads(open(path, encoding="utf-8").read())
+  pairs = ["-10/+20", "+20/+30"]
+  rec["consistency"] = {
+      "pairs": pairs,
+      "reprojection": {p: {"psnr": v, "pixels": n} for p, v, n in zip(pairs, psnrs, pixels)},
+      "flow_epe": {**dict(zip(pairs, epes)), "mean": float(np.mean(epes))}}
+  io_lib.save_json(path, rec)
+
+
+def test_consistency_is_assembled_per_method_and_pair(tmp_path):
+  """Means over the scenes; a pair without pixels (psnr None) does not count in its
+  mean and n; a method whose records have none (an older run) is left out."""
+  w, _ = _fixture(tmp_path, with_features=False)
+  _with_consistency(w, "a", "1", [40.0, None], [0.2, 0.4])
+  _with_consistency(w, "a", "2", [44.0, 30.0], [0.4, 0.6], pixels=(200, 50))
+  # scene 3 of a has no consistency (a record written before it existed)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
+  assert list(t) == ["a", "b", "consistency"]
+  c = t["consistency"]
+  assert list(c) == ["a"]  # b's records have none
+  a = c["a"]
+  assert a["n"] == 2 and a["pairs"] == ["-10/+20", "+20/+30"]
+  assert a["reprojection"]["-10/+20"] == {"psnr": pytest.approx(42.0), "n": 2,
+                                          "pixels": pytest.approx(300.0)}
+  assert a["reprojection"]["+20/+30"] == {"psnr": pytest.approx(30.0), "n": 1,
+                                          "pixels": pytest.approx(25.0)}
+  assert a["flow_epe"] == {"-10/+20": pytest.approx(0.3), "+20/+30": pytest.approx(0.5),
+                           "mean": pytest.approx(0.4)}
+  # The per-angle cells are as without consistency.
+  assert t["a"]["+20"]["psnr"] == pytest.approx(23.0)
+
+
+def test_records_without_consistency_assemble_as_before(tmp_path):
+  w, _ = _fixture(tmp_path, with_features=False)
+  t = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
+  assert "consistency" not in t
+  eval_table.write_table(w, t, extractor=None)
+  assert "consistency" not in (tmp_path / "table.md").read_text()
+  assert "consistency" not in json.loads((tmp_path / "table.json").read_text())
+  # A pair no scene has pixels for is None in the table, never NaN (strict JSON).
+  _with_consistency(w, "a", "1", [None, None], [0.2, 0.4], pixels=(0, 0))
+  t = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
+  assert t["consistency"]["a"]["reprojection"]["-10/+20"] == {"psnr": None, "n": 0,
+                                                              "pixels": 0.0}
+  eval_table.write_table(w, t, extractor=None)
+  text = (tmp_path / "table.json").read_text()
+  assert "NaN" not in text and json.loads(text)["consistency"]["a"]["n"] == 1
+
+
+def test_markdown_and_report_show_consistency_best_in_bold(tmp_path):
+  w, _ = _fixture(tmp_path, with_features=False)
+  for s in ("1", "2", "3"):
+    _with_consistency(w, "a", s, [40.0, 30.0], [0.2, 0.4])
+    _with_consistency(w, "b", s, [20.0, 35.0], [0.6, 0.1])
+  t = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
+  eval_table.write_table(w, t, extractor=None)
+  md = (tmp_path / "table.md").read_text()
+  rep = md[md.index("**consistency: reprojection PSNR** (dB, higher is better)"):]
+  assert "| method | -10/+20 | +20/+30 |" in rep
+  assert "| a | **40.00** | 30.00 |" in rep and "| b | 20.00 | **35.00** |" in rep
+  flow = md[md.index("**consistency: flow EPE** (px, lower is better)"):]
+  assert "| method | -10/+20 | +20/+30 | mean |" in flow
+  assert "| a | **0.200** | 0.400 | **0.300** |" in flow
+  assert "| b | 0.600 | **0.100** | 0.350 |" in flow
+  # The per-angle tables still list only the methods.
+  assert "| consistency |" not in md
+  html = (tmp_path / "report.html").read_text()
+  section = html[html.index("<h2>Multi-view consistency</h2>"):html.index("<h2>Images</h2>")]
+  reprojection = section.split('data-measure="reprojection"')[1].split("</table>")[0]
+  assert "<b>40.00</b><span class=\"n\">n=3</span>" in reprojection
+  flow = section.split('data-measure="flow_epe"')[1].split("</table>")[0]
+  assert "<th>mean</th>" in flow and "<b>0.300</b>" in flow
+  assert "scene consistency" not in html  # no image grid for the consistency key

@@ -1,6 +1,7 @@
 """report.html: tables with the best in bold and n, the plot, the image grids; in Chromium."""
 
 import base64
+import json
 import io
 import os
 import re
@@ -102,3 +103,26 @@ def test_report_loads_in_chromium_with_every_image(tmp_path):
     assert not s.errors, s.errors
     if os.environ.get("FD_JAX_WRITE_DOCS_IMAGES") == "1":
       s.screenshot(os.path.join(ROOT, "docs", "images", "report.png"), full_page=True)
+
+
+def test_report_shows_consistency_tables_and_no_extra_images(tmp_path):
+  w, _ = _evaluation(tmp_path)
+  for m, (psnr, epe) in (("a", (50.0, 0.1)), ("b", (12.0, 0.9))):
+    for s in SCENES:
+      path = layout.record_path(w, m, s)
+      rec = json.loads(open(path, encoding="utf-8").read())
+      rec["consistency"] = {"pairs": ["-10/+20"],
+                            "reprojection": {"-10/+20": {"psnr": psnr + int(s), "pixels": 9}},
+                            "flow_epe": {"-10/+20": epe, "mean": epe}}
+      io_lib.save_json(path, rec)
+  table = eval_table.assemble(w, ["a", "b"], ANGLES, extractor=None)
+  eval_table.write_table(w, table, extractor=None)
+  text = open(os.path.join(w, "report.html"), encoding="utf-8").read()
+  assert text.count('class="consistency"') == 2
+  reprojection = text.split('data-measure="reprojection"')[1].split("</table>")[0]
+  assert "<td>a</td><td><b>51.50</b><span class=\"n\">n=2</span></td>" in reprojection
+  assert "<td>b</td><td>13.50<span class=\"n\">n=2</span></td>" in reprojection
+  flow = text.split('data-measure="flow_epe"')[1].split("</table>")[0]
+  assert "<td>a</td><td><b>0.100</b>" in flow and "<td>b</td><td>0.900<" in flow
+  srcs = re.findall(r'<img[^>]* src="([^"]+)"', text)
+  assert len(srcs) == 1 + len(SCENES) * 3 * len(ANGLES)  # the grids as before
