@@ -187,3 +187,29 @@ def test_fill_hole_depth_takes_the_farthest_neighbour_in_four_directions():
   hole = np.zeros((3, 3), bool)
   hole[0, 0] = True  # a hole over a valid depth is filled too
   assert depth_warp.fill_hole_depth(d, hole)[0, 0] == 3.0
+
+
+def test_upsampled_source_closes_the_cracks_of_a_large_target():
+  """A target 2.5x the source's size cracks a direct splat (past the tent's 2x); the
+  source upsampled by 3 (image bilinear, depth nearest, intrinsics resized) lands whole
+  and is the bilinear resize of the image at the same pose."""
+  img = _texture(5)
+  depth = np.full((H, W), 2.0, np.float32)
+  depth[8:20, 10:30] = 1.2  # a near block: upsampling must not invent depths between
+  src = _cam()
+  big = camera.resize(src, int(2.5 * W), int(2.5 * H))
+  direct = _warp(img, depth, src, big)
+  assert direct.hole.mean() > 0.1  # cracks everywhere
+  up_img, up_depth, up_cam = depth_warp.upsampled_source(img, depth, src, big)
+  assert up_img.shape == (3 * H, 3 * W, 3) and up_depth.shape == (3 * H, 3 * W)
+  assert set(np.unique(up_depth)) == {np.float32(1.2), np.float32(2.0)}
+  assert float(up_cam.fx) == pytest.approx(3 * F) and up_cam.width == 3 * W
+  out = _warp(up_img, up_depth, up_cam, big)
+  assert not out.hole.any()
+  expected = cv2.resize(img, (big.width, big.height), interpolation=cv2.INTER_LINEAR)
+  inner = (slice(2, -2), slice(2, -2))  # the resize's edge replication differs at the rim
+  err = np.mean((out.image[inner] - expected[inner]) ** 2)
+  assert -10 * np.log10(err) > 35.0
+  # A target no larger than the source: returned as given.
+  same = depth_warp.upsampled_source(img, depth, src, camera.rotate_yaw(src, 5.0))
+  assert same[0] is not None and same[2] is src and same[1].shape == (H, W)
