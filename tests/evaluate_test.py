@@ -13,9 +13,12 @@ from PIL import Image
 import strict_json
 from configs import eval_replica20
 from fd_jax import cli
-from fd_jax.data import replica
+from fd_jax.completion import reproject
+from fd_jax.data import inputs, replica
 from fd_jax.errors import UserError
 from fd_jax.evaluation import runner as evaluation
+from fd_jax.evaluation import view_consistency
+from fd_jax.splatting import camera
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EVALUATE = os.path.join(ROOT, "experiments", "evaluate.py")
@@ -51,11 +54,14 @@ def _has_inception_fid() -> bool:
 @pytest.fixture(scope="module")
 def smoke_evaluation(data, tmp_path_factory):
   """One evaluation of the full pipeline and R0 on scenes 7 and 8 (every test reading an
-  evaluation's outputs shares it)."""
+  evaluation's outputs shares it), at -10, 10 and 20 degrees: the pair 10/20 shares rays
+  that I0 did not see (consistency has pixels to count)."""
   w = tmp_path_factory.mktemp("smoke_eval") / "eval"
+  fast = [f for f in FAST if not f.startswith("--config.eval.angles=")]
   proc = _run(EVALUATE, f"--workdir={w}", f"--config.data.root={data}",
               "--config.data.scenes=7,8", "--config.methods=flashdreamer,r0_only",
-              "--config.pipeline.schedule.angles=(20,-10)", *FAST)
+              "--config.pipeline.schedule.angles=(20,-10)", "--config.eval.angles=(-10,10,20)",
+              *fast)
   assert proc.returncode == 0, proc.stderr[-3000:]
   return w
 
@@ -86,11 +92,58 @@ def test_full_pipeline_method_writes_results_records_and_table(smoke_evaluation)
 
 
 @pytest.mark.slow
+def test_pipeline_views_are_consistent_and_per_view_noise_is_not(data, smoke_evaluation):
+  """The completed scene rendered at 10 and 20 degrees agrees with itself where I0 saw
+  nothing (issue #25's target: at least 30 dB); the same views with independent noise
+  in that region (a deliberately inconsistent method) score far lower."""
+  w = smoke_evaluation
+  cam = inputs.dataset_camera(eval_replica20.get_config().pipeline.input, 120, 68)
+  angles = (-10.0, 10.0, 20.0)
+  cams = [camera.rotate_yaw(cam, a) for a in angles]
+  unseen = [reproject.unseen_by([cam], c) for c in cams]
+  settings = view_consistency.ConsistencySettings(2, 0.02, 15, "medium")
+  rng = np.random.default_rng(0)
+  for s in ("7", "8"):
+    c = json.loads((w / "records" / "flashdreamer" / f"{s}.json").read_text())["consistency"]
+    assert c["pairs"] == ["-10/+10", "+10/+20"]
+    pair = c["reprojection"]["+10/+20"]
+    assert pair["pixels"] > 100 and np.isfinite(pair["psnr"]) and pair["psnr"] > 30.0, pair
+    assert 0 <= c["flow_epe"]["mean"] < 5.0
+    views = [np.asarray(Image.open(w / "results" / "flashdreamer" / evaluation.angle_key(a)
+                                   / f"{s}.png"), np.float32) / 255.0 for a in angles]
+    noisy = [np.where(u[..., None], rng.uniform(size=v.shape), v).astype(np.float32)
+             for u, v in zip(unseen, views)]
+    bad = view_consistency.view_consistency(["-10", "+10", "+20"], noisy, cams, unseen,
+                                            homography_for_rotations=True, settings=settings)
+    assert bad["reprojection"]["+10/+20"]["psnr"] < pair["psnr"] - 15
+    r0 = json.loads((w / "records" / "r0_only" / f"{s}.json").read_text())["consistency"]
+    assert r0["reprojection"]["+10/+20"]["pixels"] < pair["pixels"]  # R0 made up nothing
+  table = json.loads((w / "table.json").read_text())
+  cell = table["consistency"]["flashdreamer"]["reprojection"]["+10/+20"]
+  assert cell["n"] == 2 and cell["psnr"] > 30.0
+  md = (w / "table.md").read_text()
+  assert "**consistency: reprojection PSNR**" in md and "| method | -10/+10 | +10/+20 |" in md
+  assert 'data-measure="flow_epe"' in (w / "report.html").read_text()
+
+
+@pytest.mark.slow
 def test_smoke_evaluation_writes_strict_json(smoke_evaluation):
   docs = strict_json.all_json(str(smoke_evaluation))
   assert "table.json" in docs and "records/flashdreamer/7.json" in docs
   assert "runs/flashdreamer/8/metrics.json" in docs
   assert all(abs(x) < 1e300 for d in docs.values() for x in strict_json.numbers(d))
+
+
+def _leaves(tree, prefix=""):
+  """{'a/b/0': leaf} of nested dicts and lists."""
+  items = tree.items() if isinstance(tree, dict) else enumerate(tree)
+  out = {}
+  for k, v in items:
+    if isinstance(v, (dict, list)):
+      out.update(_leaves(v, f"{prefix}{k}/"))
+    else:
+      out[f"{prefix}{k}"] = v
+  return out
 
 
 @pytest.mark.slow
@@ -115,6 +168,10 @@ def test_shards_merge_to_the_single_run_table(data, tmp_path):
   a = json.loads((single / "table.json").read_text())
   b = json.loads((sharded / "table.json").read_text())
   assert a.keys() == b.keys()
+  ca, cb = _leaves(a.pop("consistency")), _leaves(b.pop("consistency"))
+  assert ca.keys() == cb.keys() and len(ca) > 10
+  for k, v in ca.items():
+    assert cb[k] == (v if v is None or isinstance(v, str) else pytest.approx(v, rel=1e-6)), k
   for m in a:
     for angle in a[m]:
       for k, v in a[m][angle].items():
@@ -189,6 +246,8 @@ def test_bad_data_through_the_program_is_one_line_exit_2(data, tmp_path):
     ({"eval.shard_index": 3, "eval.num_shards": 2}, "shard_index=3"),
     ({"methods": "flashdreamer,nerf"}, "unknown method 'nerf'"),
     ({"metrics.fid_extractor": "vgg"}, "unknown metrics.fid_extractor 'vgg'"),
+    ({"consistency.dis_preset": "slow"}, "unknown consistency.dis_preset 'slow'"),
+    ({"consistency.border_px": 40}, "consistency.border_px=40 leaves nothing of the 120x68"),
 ])
 def test_bad_config_values_are_user_errors(data, tmp_path, overrides, message):
   w = tmp_path / "w"

@@ -104,6 +104,23 @@ def test_bad_method_lists(methods, match):
     evaluation.methods_from_config(c)
 
 
+def test_a_method_cannot_take_the_tables_consistency_key():
+  c = _eval_config()
+  with c.unlocked():
+    c.variants.consistency = eval_replica20.method("r0_only")
+    c.methods = "r0_only,consistency"
+  with pytest.raises(UserError, match="a method cannot be named 'consistency'"):
+    evaluation.methods_from_config(c)
+
+
+def test_warp_depth_2d_is_a_configured_method_of_both_configs():
+  for c in (eval_replica20.get_config(), _eval_config()):
+    m = evaluation.method_from_config("warp_depth_2d", c.variants.warp_depth_2d)
+    assert m == evaluation.Method("warp_depth_2d", "warp_depth_2d")
+    assert "warp_depth_2d" not in c.methods.split(",")  # not in the default lists
+    assert c.consistency.enabled and c.consistency.border_px == 15
+
+
 def test_bad_overrides_name_the_key():
   c = _eval_config()
   with pytest.raises(UserError, match="no config section 'nope'"):
