@@ -30,13 +30,27 @@ import sys
 import time
 
 
+
+def _scene(scene: str, tile_size: int):
+  """(arrays, width, height, planned capacity) of rasterize_bench's scene `scene`."""
+  import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+
+  import rasterize_bench  # pylint: disable=import-outside-toplevel
+  from fd_jax.splatting import rasterizer as rast  # pylint: disable=import-outside-toplevel
+  n, width, height = rasterize_bench.SCENES[scene]
+  args = (rasterize_bench.rgbd_scene(width, height) if n is None
+          else rasterize_bench.random_scene(n, width, height))
+  means, quats, scales, opacities, sh, viewmat, K = (jnp.asarray(a) for a in args)
+  cap = rast.plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
+                           height=height, tile_size=tile_size, margin=1.1)
+  return (means, quats, scales, opacities, sh, viewmat, K), width, height, cap
+
 def child(scene: str, tile_size: int, repeats: int, source: str) -> dict:
   """One measurement in this process (run by the parent with FD_JAX_NATIVE_THREADS set)."""
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
   import pathlib  # pylint: disable=import-outside-toplevel
 
-  import rasterize_bench  # pylint: disable=import-outside-toplevel
   from fd_jax import allocator  # pylint: disable=import-outside-toplevel
   from fd_jax.splatting import native  # pylint: disable=import-outside-toplevel
   from fd_jax.splatting import rasterizer as rast  # pylint: disable=import-outside-toplevel
@@ -45,12 +59,8 @@ def child(scene: str, tile_size: int, repeats: int, source: str) -> dict:
   if source:
     native.SOURCE = pathlib.Path(source)
   assert native.backend() == "native", "the native kernels do not build here"
-  n, width, height = rasterize_bench.SCENES[scene]
-  args = (rasterize_bench.rgbd_scene(width, height) if n is None
-          else rasterize_bench.random_scene(n, width, height))
-  means, quats, scales, opacities, sh, viewmat, K = (jnp.asarray(a) for a in args)
-  cap = rast.plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
-                           height=height, tile_size=tile_size, margin=1.1)
+  (means, quats, scales, opacities, sh, viewmat, K), width, height, cap = _scene(scene,
+                                                                              tile_size)
   kw = dict(width=width, height=height, sh_degree=3, tile_size=tile_size,
             tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections)
 
@@ -85,7 +95,6 @@ def backward_ab(scene: str, tile_size: int, repeats: int, source: str, threads: 
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
   import numpy as np  # pylint: disable=import-outside-toplevel
 
-  import rasterize_bench  # pylint: disable=import-outside-toplevel
   from fd_jax import allocator  # pylint: disable=import-outside-toplevel
   from fd_jax.splatting import binning, compositing  # pylint: disable=import-outside-toplevel
   from fd_jax.splatting import native, projection  # pylint: disable=import-outside-toplevel
@@ -103,12 +112,8 @@ def backward_ab(scene: str, tile_size: int, repeats: int, source: str, threads: 
   targets = {"current": "fd_jax_FdCompositeBackwardF32", "other": "fd_jax_ab_FdCompositeBackwardF32"}
   jax.ffi.register_ffi_target(targets["other"], jax.ffi.pycapsule(other.FdCompositeBackwardF32),
                               platform="cpu")
-  n, width, height = rasterize_bench.SCENES[scene]
-  args = (rasterize_bench.rgbd_scene(width, height) if n is None
-          else rasterize_bench.random_scene(n, width, height))
-  means, quats, scales, opacities, sh, viewmat, K = (jnp.asarray(a) for a in args)
-  cap = rast.plan_capacity(means, quats, scales, opacities, viewmat, K, width=width,
-                           height=height, tile_size=tile_size, margin=1.1)
+  (means, quats, scales, opacities, sh, viewmat, K), width, height, cap = _scene(scene,
+                                                                              tile_size)
   proj = rast.project(means, quats, scales, opacities, viewmat, K, width=width, height=height)
   ntx, nty = binning.tile_grid(width, height, tile_size)
   gauss_idx, loads, *_ = jax.jit(lambda p: binning.bin_gaussians(

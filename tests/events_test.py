@@ -7,18 +7,13 @@ import time
 
 import pytest
 
-from configs import default
+import tiny_runs
 from fd_jax.completion import callbacks, events, pipeline
 from fd_jax.completion.schedule import Pose
 from fd_jax.splatting import gaussians as gs
 
 
-def _config():
-  c = default.get_config("smoke")
-  c.input.width, c.input.height = 64, 36
-  c.schedule.angles = (10.0,)
-  c.output.turntable = False
-  return c
+_config = tiny_runs.one_pose_config
 
 
 class Recorder:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from configs import default
+import tiny_runs
 from fd_jax import backends
 from fd_jax.completion import events, hosts, pipeline
 from fd_jax.completion.renderer import Renderer
@@ -16,12 +16,7 @@ from fd_jax.errors import UserError
 MAGENTA = np.array([1.0, 0.0, 1.0], np.float32)
 
 
-def _config():
-  c = default.get_config("smoke")
-  c.input.width, c.input.height = 64, 36
-  c.schedule.angles = (10.0,)
-  c.output.turntable = False
-  return c
+_config = tiny_runs.one_pose_config
 
 
 class MagentaInpainter:
