@@ -19,7 +19,7 @@ def lifted():
   """Bounds of (+20, +10) at 64x36 and what lifting each pose, as the loop does, added."""
   c = default.get_config("smoke")
   c.input.width, c.input.height = 64, 36
-  poses = [Pose(20.0), Pose(10.0)]  # +10 lies between I0 and +20: little is new there
+  poses = [Pose.yaw(20.0), Pose.yaw(10.0)]  # +10 lies between I0 and +20: little is new there
   view = inputs.load_input(c.input, [])
   predict = stages.make_predictor(c)
   scene0, depth0 = stages.initial_scene(c, view, predict)

@@ -70,7 +70,7 @@ def test_events_carry_the_stage_outputs(run):
   assert step.completed is by_type[events.Completed][0].completed
   assert step.state is by_type[events.Fitted][0].state and len(step.state.frames) == 2
   assert by_type[events.Finished][0].state.scene is done.scene
-  assert set(by_type[events.Covered][0].observed) == {step.pose, Pose(0.0)}  # eval poses
+  assert set(by_type[events.Covered][0].observed) == {step.pose, Pose.yaw(0.0)}  # eval poses
   # The Message events are the log's optimisation lines, word for word.
   log = open(os.path.join(workdir, "log.txt"), encoding="utf-8").read().splitlines()
   lines = [line.split("] ", 1)[1] for line in log]

@@ -17,8 +17,11 @@ from fd_jax.splatting import camera
 
 
 def _schedule(angles=(10.0, -10.0), preset="", backward=0.0):
-  """A config.schedule stand-in that accepts values of any type."""
-  return types.SimpleNamespace(angles=angles, preset=preset, backward=backward)
+  """A config.schedule stand-in that accepts values of any type (the other fields as
+  configs/default.py has them)."""
+  fields = default.get_config().schedule.to_dict()
+  fields.update(angles=angles, preset=preset, backward=backward)
+  return types.SimpleNamespace(**fields)
 
 
 # --- presets and poses_from_config ----------------------------------------------------
