@@ -199,6 +199,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.output.turntable = True  # Write a yaw-sweep video of the final scene.
   c.output.turntable_frames = 24  # Frames per sweep (there and back).
   c.output.turntable_format = "mp4"  # mp4 (falls back to gif without an encoder) or gif.
+  # A video of the final scene along the run's path: I0, then every pose in visiting
+  # order, slerp/lerp between consecutive cameras (path.mp4; format as the turntable's).
+  c.output.path_video = True
+  c.output.path_video_frames_per_segment = 8  # Frames from one camera to the next.
   # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
   # views expose the geometry of completed regions, which pure rotations cannot.
   c.output.eval_backward = 0.0
@@ -212,6 +216,7 @@ def smoke(c: ml_collections.ConfigDict) -> None:
   c.optimise.iters = 5
   c.optimise.final_iters = 5
   c.output.turntable_frames = 6
+  c.output.path_video_frames_per_segment = 2
 
 
 def paper(c: ml_collections.ConfigDict) -> None:
