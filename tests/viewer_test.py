@@ -147,6 +147,132 @@ def test_load_run_reads_a_pose_that_is_not_a_yaw(run_dir, tmp_path):
   assert run.yaw_range == (0.0, 10.0)
 
 
+# -- layout: frustum size, the first view, the drawn path --------------------------------
+
+_FOV = 2 * np.arctan(36 / 60.0)  # vertical field of view of a 128x72 camera with fy = 60
+
+
+def _wall_scene():
+  """Splat centres on a wall 4 m ahead of I0 that fills its 128x72 view (fx = fy = 60),
+  and the cameras of a yaw fan plus a move backward (I0 first)."""
+  x, y = np.meshgrid(np.linspace(-4.3, 4.3, 41), np.linspace(-2.4, 2.4, 21))
+  centers = np.stack([x.ravel(), y.ravel(), np.full(x.size, 4.0)], -1)
+  poses = [schedule_lib.Pose.yaw(0.0), schedule_lib.Pose.yaw(10.0),
+           schedule_lib.Pose.yaw(-10.0), schedule_lib.Pose.yaw(0.0).backward(0.5)]
+  return centers, [p.matrix for p in poses]
+
+
+def _look_at_viewmat(view):
+  """World-to-camera (OpenCV axes) of a viewer camera at `position` looking at `look_at`
+  with `up` (built here independently of the viewer)."""
+  z = view.look_at - view.position
+  z /= np.linalg.norm(z)
+  x = np.cross(z, view.up)
+  x /= np.linalg.norm(x)
+  y = np.cross(z, x)
+  r = np.stack([x, y, z])  # rows: the camera's axes
+  out = np.eye(4)
+  out[:3, :3], out[:3, 3] = r, -r @ view.position
+  return out
+
+
+def _frustum_vertices(c2w, scale, fov, aspect):
+  """Apex and the four image corners of a viser frustum (the image at `scale` ahead)."""
+  h = np.tan(fov / 2)
+  corners = [np.array([sx * h * aspect, sy * h, 1.0]) * scale for sx in (-1, 1)
+             for sy in (-1, 1)]
+  return np.array([c2w[:3, 3]] + [c2w[:3, :3] @ c + c2w[:3, 3] for c in corners])
+
+
+def _screen_fraction(points, viewmat, fov, aspect):
+  """Fraction of the view's area that the bounding box of `points` covers (clipped to
+  the view), and whether every point is in front of the camera."""
+  cam = points @ viewmat[:3, :3].T + viewmat[:3, 3]
+  if np.any(cam[:, 2] <= 1e-6):
+    return 1.0, False
+  h = np.tan(fov / 2)
+  u = np.clip(cam[:, 0] / cam[:, 2] / (h * aspect), -1, 1)
+  v = np.clip(cam[:, 1] / cam[:, 2] / h, -1, 1)
+  return float((u.max() - u.min()) * (v.max() - v.min()) / 4.0), True
+
+
+def test_layout_scales_frustums_to_the_scene():
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  depth = layout.scene_depth(centers, c2ws[0])
+  assert depth == pytest.approx(np.median(np.linalg.norm(centers, axis=-1)))
+  assert 4.0 < depth < np.sqrt(4 ** 2 + 4.3 ** 2 + 2.4 ** 2)
+  assert layout.frustum_scale(depth) == pytest.approx(layout.FRUSTUM_FRACTION * depth)
+  # A scene twice as far gets frustums twice as large.
+  assert layout.frustum_scale(layout.scene_depth(2 * centers, c2ws[0])) == pytest.approx(
+      2 * layout.frustum_scale(depth))
+  assert layout.scene_depth(np.zeros((0, 3)), c2ws[0]) == 1.0
+
+
+def test_layout_first_view_is_set_back_and_shows_the_scene():
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  depth = layout.scene_depth(centers, c2ws[0])
+  scale = layout.frustum_scale(depth)
+  view = layout.initial_view(c2ws, centers, fov=_FOV)
+  # Behind the rearmost camera (z = -0.5) and above the highest (y = 0; up is -y).
+  np.testing.assert_allclose(view.position, [0.0, -layout.RAISE_FRACTION * depth,
+                                             -0.5 - layout.SETBACK_FRACTION * depth])
+  np.testing.assert_allclose(view.look_at, [0.0, 0.0, 4.0])  # the wall's centre
+  np.testing.assert_allclose(view.up, [0.0, -1.0, 0.0])
+  assert view.fov == _FOV
+  viewmat = _look_at_viewmat(view)
+  aspect = 128 / 72
+  # Every frustum is wholly in front of the first view and all together small in it ...
+  vertices = np.concatenate([_frustum_vertices(c2w, scale, _FOV, aspect) for c2w in c2ws])
+  frustums, in_front = _screen_fraction(vertices, viewmat, _FOV, aspect)
+  assert in_front and frustums < 0.06, frustums
+  # ... while the wall covers a large part of it.
+  wall, in_front = _screen_fraction(centers, viewmat, _FOV, aspect)
+  assert in_front and wall > 0.3, wall
+  # Today's placement failed this: the view at I0 sits on I0's frustum's apex.
+  at_i0 = layout.View(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0]),
+                      _FOV)
+  assert not _screen_fraction(_frustum_vertices(c2ws[0], 0.15 * depth, _FOV, aspect),
+                              _look_at_viewmat(at_i0), _FOV, aspect)[1]
+
+
+def test_layout_general_pose_path_sets_the_view_back_along_i0():
+  """A world that is not I0's frame: the first view is set back along I0's own axes."""
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  rng = np.random.default_rng(0)  # skewed clutter: a per-axis median would move
+  centers = np.concatenate([centers, rng.exponential(size=(300, 3)) + [0.0, 0.0, 3.0]])
+  move = schedule_lib.Pose.yaw(30.0).then(schedule_lib.Pose.pitch(20.0)).translated(
+      (1.0, 2.0, 3.0)).matrix  # world <- I0
+  moved = [move @ m for m in c2ws]
+  world_centers = centers @ move[:3, :3].T + move[:3, 3]
+  a = layout.initial_view(c2ws, centers, fov=_FOV)
+  b = layout.initial_view(moved, world_centers, fov=_FOV)
+  # (Pose.yaw's rotations are float32 values: orthonormal to ~1e-8.)
+  np.testing.assert_allclose(b.position, move[:3, :3] @ a.position + move[:3, 3], atol=1e-6)
+  np.testing.assert_allclose(b.look_at, move[:3, :3] @ a.look_at + move[:3, 3], atol=1e-6)
+  np.testing.assert_allclose(b.up, move[:3, :3] @ a.up, atol=1e-6)
+
+
+def test_layout_path_runs_through_the_frustum_images_in_order():
+  from fd_jax.viewer import layout
+  _, c2ws = _wall_scene()
+  yaws = c2ws[:3]  # a pure-rotation path: every centre at I0's
+  seg = layout.path_segments(yaws, 0.3)
+  n = layout.PATH_SAMPLES_PER_SEGMENT
+  assert seg.shape == (2 * n, 2, 3)
+  np.testing.assert_array_equal(seg[1:, 0], seg[:-1, 1])  # one polyline
+  for k, c2w in enumerate(yaws):  # through each frustum's image centre, in order
+    point = seg[k * n, 0] if k < 2 else seg[-1, 1]
+    np.testing.assert_allclose(point, 0.3 * c2w[:3, 2], atol=1e-12)
+  # Rotations about I0's centre: an arc at the frustum's depth, not a point.
+  np.testing.assert_allclose(np.linalg.norm(seg.reshape(-1, 3), axis=-1), 0.3, atol=1e-12)
+  translated = layout.path_segments([c2ws[0], c2ws[3]], 0.3)
+  np.testing.assert_allclose(translated[-1, 1], [0.0, 0.0, -0.5 + 0.3], atol=1e-12)
+  assert layout.path_segments(c2ws[:1], 0.3).shape == (0, 2, 3)
+
+
 # -- the viser scene (a live server, no browser) ------------------------------------------
 
 
@@ -182,6 +308,25 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
     assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 2 * 128 * 72  # 2 layers
     assert len(view.splats("final")[0]) > len(view.splats("00_input")[0])
     assert sorted(view._frustums) == [0, 1, 2]
+    # Frustums scaled to the scene, the first view set back (fd_jax.viewer.layout).
+    from fd_jax.viewer import layout
+    centers = view.splats("final")[0]
+    depth = layout.scene_depth(centers, np.eye(4))
+    assert view._frustum_scale == pytest.approx(layout.FRUSTUM_FRACTION * depth)
+    assert view._frustums[0][0].scale == pytest.approx(view._frustum_scale)
+    assert server.initial_camera.position[2] == pytest.approx(
+        -layout.SETBACK_FRACTION * depth, rel=1e-5)  # behind I0 (the world is I0's frame)
+    assert server.initial_camera.position[1] < 0  # above (up is -y)
+    # The path: I0 -> +10 -> -10, joined in visiting order.
+    points = view.path.points
+    assert points.shape == (2 * layout.PATH_SAMPLES_PER_SEGMENT, 2, 3)
+    s = view._frustum_scale
+    for k, j in ((0, 0), (1, layout.PATH_SAMPLES_PER_SEGMENT)):
+      np.testing.assert_allclose(points[j, 0], s * view.c2ws[k][:3, 2], atol=1e-5)
+    np.testing.assert_allclose(points[-1, 1], s * view.c2ws[2][:3, 2], atol=1e-5)
+    view.set_cameras_visible(False)
+    assert not view.path.visible and not view._frustums[1][0].visible
+    view.set_cameras_visible(True)
     view.set_image_kind("mask")
     mask = view._frustums[1][0].image
     assert mask.shape == (72, 128, 3) and set(np.unique(mask)) <= {0, 255}

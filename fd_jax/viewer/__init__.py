@@ -2,7 +2,8 @@
 
   splats   GaussianScene -> (centers, covariances, rgbs, opacities) for viser (numpy)
   run      a run's workdir (cameras.json, scene files, step images) as `Run`
-  scene    the viser scene: splats, camera frustums with images, the GUI
+  layout   frustum size, the first view and the drawn camera path (numpy)
+  scene    the viser scene: splats, camera frustums with images, the path, the GUI
   export   a static copy (viser's serialized scene in its own client)
 `serve(workdir)` starts a server; `export_run(workdir, out_dir)` writes the static copy.
 Only `scene` and `export` import viser, and only when called.

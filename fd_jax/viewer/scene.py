@@ -7,7 +7,10 @@ z forward); viser's cameras and frustums use the same axes but are posed camera-
 scene's up direction is -y.
 
 Scene nodes: /scene/{key} (one splat set, only the selected one visible),
-/cameras/{index:02d} (frustums; a click moves the clicking client's view there).
+/cameras/{index:02d} (frustums, scaled to the scene; a click moves the clicking client's
+view there), /path (the run's camera path in visiting order, line segments). A client's
+first view is `layout.initial_view`: set back behind and above the cameras, looking at
+the scene's centre (sizes and positions: `fd_jax.viewer.layout`).
 GUI (live server only): the scene dropdown, the frustum image (render, mask,
 inpainted), a cameras checkbox, a yaw slider over the schedule's range, the caption.
 """
@@ -21,6 +24,7 @@ import numpy as np
 
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
+from fd_jax.viewer import layout
 from fd_jax.viewer import run as run_lib
 from fd_jax.viewer import splats
 
@@ -30,6 +34,7 @@ __all__ = ["import_viser", "SceneChoice", "scene_choices", "camera_pose", "RunVi
 FINAL = "final"
 _FRUSTUM_COLOUR = {0: (230, 159, 0)}  # I0 in orange, the schedule in blue
 _STEP_COLOUR = (0, 114, 178)
+_THICKNESS = 0.03  # frustum and path lines, a fraction of the frustum scale (world units)
 
 
 def import_viser():
@@ -71,6 +76,14 @@ def camera_pose(camera: camera_lib.Camera):
   return np.asarray(wxyz), position, float(fov)
 
 
+def _c2w(camera: camera_lib.Camera) -> np.ndarray:
+  """float64 [4, 4] camera-to-world of an fd_jax camera (the rigid inverse)."""
+  v = np.asarray(camera.viewmat, np.float64)
+  out = np.eye(4)
+  out[:3, :3], out[:3, 3] = v[:3, :3].T, -v[:3, :3].T @ v[:3, 3]
+  return out
+
+
 def _frame_image(frame: run_lib.Frame, kind: str):
   from fd_jax.data import io as io_lib  # pylint: disable=g-import-not-at-top
   path = frame.images.get("image" if frame.index == 0 else kind)
@@ -103,15 +116,20 @@ class RunViewer:
     server.scene.set_up_direction("-y")
     bg = (np.clip(np.asarray(background, np.float32), 0, 1) * 255 + 0.5).astype(np.uint8)
     server.scene.set_background_image(np.broadcast_to(bg, (8, 8, 3)).copy(), format="png")
-    _, position, fov = camera_pose(self.cameras[0])
-    r_wc = np.asarray(self.cameras[0].viewmat, np.float64)[:3, :3].T
-    server.initial_camera.position = tuple(position)  # also "reset view"
-    server.initial_camera.look_at = tuple(position + r_wc[:, 2])
-    server.initial_camera.up = tuple(-r_wc[:, 1])
-    server.initial_camera.fov = fov
-    self._frustum_scale = self._scale_for_frustums()
+    self.c2ws = [_c2w(c) for c in self.cameras]  # the path, in visiting order
+    centers = self.splats(FINAL)[0]
+    self._frustum_scale = layout.frustum_scale(layout.scene_depth(centers, self.c2ws[0]))
+    # Set back from the cameras, so the first view shows the scene and the frustums,
+    # not the inside of I0's frustum.
+    self.initial_view = layout.initial_view(self.c2ws, centers,
+                                            fov=camera_pose(self.cameras[0])[2])
+    server.initial_camera.position = tuple(self.initial_view.position)  # also "reset view"
+    server.initial_camera.look_at = tuple(self.initial_view.look_at)
+    server.initial_camera.up = tuple(self.initial_view.up)
+    server.initial_camera.fov = self.initial_view.fov
     self.show_scene(FINAL)
     self.add_frustums()
+    self.path = self.add_path()
     self.gui = None
     if gui:
       self._add_gui()
@@ -144,13 +162,6 @@ class RunViewer:
         node.visible = k == key
       self.current = key
 
-  def _scale_for_frustums(self) -> float:
-    centers = self.splats(FINAL)[0]
-    if len(centers) == 0:
-      return 0.2
-    c0 = np.asarray(self.cameras[0].camera_center)
-    return float(np.clip(0.15 * np.median(np.linalg.norm(centers - c0, axis=-1)), 0.02, 1.0))
-
   # -- cameras ------------------------------------------------------------------------
 
   def add_frustums(self) -> None:
@@ -158,12 +169,27 @@ class RunViewer:
       wxyz, position, fov = camera_pose(cam)
       handle = self.server.scene.add_camera_frustum(
           f"/cameras/{frame.index:02d}", fov=fov, aspect=cam.width / cam.height,
-          scale=self._frustum_scale, thickness=0.03 * self._frustum_scale,
+          scale=self._frustum_scale, thickness=_THICKNESS * self._frustum_scale,
           color=_FRUSTUM_COLOUR.get(frame.index, _STEP_COLOUR),
           image=_frame_image(frame, self.image_kind), format="png", wxyz=wxyz,
           position=position)
       handle.on_click(lambda event, c=cam: self.move_client(event.client, c))
       self._frustums[frame.index] = (handle, frame)
+
+  def add_path(self):
+    """The path's polyline (/path; None for a run of one camera): through the centres
+    of the frustums' images in visiting order, orange at I0 fading to blue at the last
+    pose (`layout.path_segments`)."""
+    segments = layout.path_segments(self.c2ws, self._frustum_scale)
+    if not len(segments):
+      return None
+    t = np.linspace(0.0, 1.0, len(segments) + 1)[:, None]
+    start, end = (np.asarray(c, np.float64) for c in (_FRUSTUM_COLOUR[0], _STEP_COLOUR))
+    rgb = ((1 - t) * start + t * end).round().astype(np.uint8)
+    colours = np.stack([rgb[:-1], rgb[1:]], axis=1)
+    return self.server.scene.add_line_segments("/path", points=segments.astype(np.float32),
+                                               colors=colours,
+                                               thickness=_THICKNESS * self._frustum_scale)
 
   def set_image_kind(self, kind: str) -> None:
     """Shows each step frustum's `kind` image (render, mask or inpainted)."""
@@ -173,8 +199,11 @@ class RunViewer:
         handle.image = _frame_image(frame, kind)
 
   def set_cameras_visible(self, visible: bool) -> None:
+    """Shows or hides the frustums and the path."""
     for handle, _ in self._frustums.values():
       handle.visible = bool(visible)
+    if self.path is not None:
+      self.path.visible = bool(visible)
 
   @staticmethod
   def move_client(client, camera: camera_lib.Camera) -> None:
@@ -187,6 +216,15 @@ class RunViewer:
       client.camera.position = position
       client.camera.look_at = position + r_wc[:, 2]
       client.camera.wxyz = wxyz
+
+  def move_client_to_initial_view(self, client) -> None:
+    """Puts `client`'s view at `initial_view` (set back, looking at the scene)."""
+    v = self.initial_view
+    with client.atomic():
+      client.camera.fov = v.fov
+      client.camera.up_direction = v.up
+      client.camera.position = v.position
+      client.camera.look_at = v.look_at
 
   def yaw_camera(self, yaw_deg: float) -> camera_lib.Camera:
     """The input camera turned by `yaw_deg` (positive toward +x, the pipeline's yaw)."""
@@ -219,6 +257,6 @@ class RunViewer:
     yaw.on_update(lambda _: self.move_all(self.yaw_camera(yaw.value)))
     by_label = {f.label: c for f, c in zip(self.run.frames, self.cameras)}
     views.on_update(lambda _: self.move_all(by_label[views.value]))
-    self.server.on_client_connect(lambda client: self.move_client(client, self.cameras[0]))
+    self.server.on_client_connect(self.move_client_to_initial_view)
     self.gui = {"scene": scene, "images": images, "show_cameras": show, "yaw": yaw,
                 "views": views}
