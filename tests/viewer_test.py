@@ -259,18 +259,23 @@ def test_layout_path_runs_through_the_frustum_images_in_order():
   from fd_jax.viewer import layout
   _, c2ws = _wall_scene()
   yaws = c2ws[:3]  # a pure-rotation path: every centre at I0's
-  seg = layout.path_segments(yaws, 0.3)
+  seg = layout.path_segments(yaws, 0.3, fov=_FOV)
   n = layout.PATH_SAMPLES_PER_SEGMENT
   assert seg.shape == (2 * n, 2, 3)
   np.testing.assert_array_equal(seg[1:, 0], seg[:-1, 1])  # one polyline
-  for k, c2w in enumerate(yaws):  # through each frustum's image centre, in order
+  # Just above the top edge of each frustum's image (0.3 ahead, 0.3 tan(fov/2) up), in
+  # visiting order.
+  above = 0.3 * (1 + layout.PATH_LIFT) * np.tan(_FOV / 2)
+  for k, c2w in enumerate(yaws):
     point = seg[k * n, 0] if k < 2 else seg[-1, 1]
-    np.testing.assert_allclose(point, 0.3 * c2w[:3, 2], atol=1e-12)
-  # Rotations about I0's centre: an arc at the frustum's depth, not a point.
-  np.testing.assert_allclose(np.linalg.norm(seg.reshape(-1, 3), axis=-1), 0.3, atol=1e-12)
-  translated = layout.path_segments([c2ws[0], c2ws[3]], 0.3)
-  np.testing.assert_allclose(translated[-1, 1], [0.0, 0.0, -0.5 + 0.3], atol=1e-12)
-  assert layout.path_segments(c2ws[:1], 0.3).shape == (0, 2, 3)
+    np.testing.assert_allclose(point, 0.3 * c2w[:3, 2] - above * c2w[:3, 1], atol=1e-12)
+  # Rotations about I0's centre: an arc around it, not a point.
+  np.testing.assert_allclose(np.linalg.norm(seg.reshape(-1, 3), axis=-1),
+                             np.hypot(0.3, above), atol=1e-12)
+  np.testing.assert_allclose(seg[:, :, 1], -above, atol=1e-7)  # yaw keeps the height
+  translated = layout.path_segments([c2ws[0], c2ws[3]], 0.3, fov=_FOV)
+  np.testing.assert_allclose(translated[-1, 1], [0.0, -above, -0.5 + 0.3], atol=1e-12)
+  assert layout.path_segments(c2ws[:1], 0.3, fov=_FOV).shape == (0, 2, 3)
 
 
 # -- the viser scene (a live server, no browser) ------------------------------------------
@@ -321,9 +326,12 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
     points = view.path.points
     assert points.shape == (2 * layout.PATH_SAMPLES_PER_SEGMENT, 2, 3)
     s = view._frustum_scale
+    top = s * (1 + layout.PATH_LIFT) * np.tan(view.initial_view.fov / 2)
     for k, j in ((0, 0), (1, layout.PATH_SAMPLES_PER_SEGMENT)):
-      np.testing.assert_allclose(points[j, 0], s * view.c2ws[k][:3, 2], atol=1e-5)
-    np.testing.assert_allclose(points[-1, 1], s * view.c2ws[2][:3, 2], atol=1e-5)
+      np.testing.assert_allclose(points[j, 0], s * view.c2ws[k][:3, 2]
+                                 - top * view.c2ws[k][:3, 1], atol=1e-5)
+    np.testing.assert_allclose(points[-1, 1], s * view.c2ws[2][:3, 2]
+                               - top * view.c2ws[2][:3, 1], atol=1e-5)
     view.set_cameras_visible(False)
     assert not view.path.visible and not view._frustums[1][0].visible
     view.set_cameras_visible(True)
@@ -336,6 +344,40 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
                                .frames[1].viewmat, atol=1e-6)
     with pytest.raises(ValueError, match="unknown scene"):
       view.show_scene("nope")
+  finally:
+    server.stop()
+
+
+def test_viewer_draws_a_general_pose_path(run_dir, tmp_path):
+  """A run whose second pose is not a yaw (pitched and moved: yaw_deg null in
+  cameras.json): its frustum sits at its own centre, the path ends at its image, the
+  first view is set back behind its centre, the yaw slider ignores it."""
+  _viser_or_skip()
+  from fd_jax import viewer
+  from fd_jax.viewer import layout
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  run = run_lib.load_run(run_dir)
+  pose = schedule_lib.Pose.pitch(8.0).translated((0.1, 0.0, -0.2))
+  cam = pose.camera(run.camera(run.frames[0]))
+  data["frames"][2].update(tag=pose.file_tag, yaw_deg=None,
+                           viewmat=np.asarray(cam.viewmat, np.float64).tolist())
+  other = tmp_path / "general"
+  shutil.copytree(run_dir, other)
+  (other / "cameras.json").write_text(json.dumps(data))
+  server, view = viewer.serve(str(other), port=0)
+  try:
+    centre = np.asarray(pose.translation)  # moved along its own (pitched) axes
+    assert centre[1] > 0.01 and centre[2] > -0.2  # pitched up: a move back also rises
+    handle = view._frustums[2][0]
+    np.testing.assert_allclose(handle.position, centre, atol=1e-6)
+    top = (1 + layout.PATH_LIFT) * np.tan(view.initial_view.fov / 2)
+    np.testing.assert_allclose(view.path.points[-1, 1], centre + view._frustum_scale * (
+        pose.matrix[:3, 2] - top * pose.matrix[:3, 1]), atol=1e-5)
+    depth = layout.scene_depth(view.splats("final")[0], np.eye(4))
+    assert server.initial_camera.position[2] == pytest.approx(
+        centre[2] - layout.SETBACK_FRACTION * depth, rel=1e-5)
+    assert view.gui["yaw"].min == 0.0 and view.gui["yaw"].max == 10.0
+    assert "step 2: pose ypr" in view.gui["views"].options[2]
   finally:
     server.stop()
 
@@ -462,9 +504,50 @@ def test_viewer_in_chromium_matches_fd_jax_render(run_dir):
       if _DOCS:
         s.page.set_viewport_size({"width": 1400, "height": 700})
         view.set_cameras_visible(True)
-        view.move_all(camera_lib.move_backward(view.yaw_camera(-15.0), 1.2))
+        for client in server.get_clients().values():  # the first view a user gets
+          view.move_client_to_initial_view(client)
         _settled(s, "canvas")
         s.screenshot(os.path.join(ROOT, "docs", "images", "viewer.png"))
+      assert not browser.unexpected(s.errors), s.errors
+  finally:
+    server.stop()
+
+
+@pytest.mark.slow
+def test_first_view_in_chromium_shows_the_scene(run_dir):
+  """A new client's view is the set-back initial view (matching fd_jax.render there),
+  and the frustums and path cover a small part of it, not the whole canvas."""
+  _browser_or_skip()
+  from fd_jax import viewer
+  server, view = viewer.serve(run_dir, port=0)
+  final = splats.load_npz(os.path.join(run_dir, "scene.npz"))
+  try:
+    with browser.session((1280, 720)) as s:  # the canvas: 1280 less the docked panel
+      s.goto(f"http://127.0.0.1:{server.get_port()}/")
+      s.wait_for("window.__viserMutable && window.__viserMutable.canvas")
+      _close_notifications(s)
+      with_cameras = _settled(s, "canvas")
+      view.set_cameras_visible(False)
+      without = _settled(s, "canvas")
+      h, w = without.shape[:2]
+      v = view.initial_view
+      z = (v.look_at - v.position) / np.linalg.norm(v.look_at - v.position)
+      x = np.cross(z, v.up)
+      x /= np.linalg.norm(x)
+      rot = np.stack([x, np.cross(z, x), z])
+      viewmat = np.eye(4)
+      viewmat[:3, :3], viewmat[:3, 3] = rot, -rot @ v.position
+      f = 0.5 * h / np.tan(0.5 * v.fov)
+      cam = camera_lib.make_camera(fx=f, fy=f, cx=w / 2, cy=h / 2, width=w, height=h,
+                                   viewmat=viewmat)
+      ref = np.clip(np.asarray(rasterizer.render(final, cam, background=jnp.zeros(3)).rgb),
+                    0, 1)
+      psnr = _psnr(without, ref)
+      changed = float(np.mean(np.abs(with_cameras - without).max(-1) > 8 / 255))
+      print(f"first view vs fd_jax.render PSNR {psnr:.2f} dB; cameras and path cover "
+            f"{100 * changed:.1f}% of it")
+      assert without.std() > 0.05 and psnr >= 25.0, psnr
+      assert changed < 0.15, changed
       assert not browser.unexpected(s.errors), s.errors
   finally:
     server.stop()

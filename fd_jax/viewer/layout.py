@@ -15,11 +15,13 @@ centre (metres; `_EMPTY_SCENE_DEPTH_M` for an empty scene). "Up" is I0's -y axis
                   depth (both along I0's axes), centred between the leftmost and the
                   rightmost camera, looking at the scene's centre (the median of the
                   splat centres along each of I0's axes), with I0's vertical field of view.
-  path_segments   [S, 2, 3] line segments through the centres of the frustums' images
-                  (each camera's centre + scale x its optical axis), along the path
+  path_segments   [S, 2, 3] line segments through the points just above the top edge
+                  of each frustum's image (camera centre + scale (z - (1 +
+                  `PATH_LIFT`) tan(fov / 2) y), in the camera's axes), along the path
                   interpolated as the path video does (slerp / lerp,
                   `fd_jax.completion.path_video`), `PATH_SAMPLES_PER_SEGMENT` per pair:
-                  a pure-rotation path (every centre at I0's) still shows its order.
+                  a pure-rotation path (every centre at I0's) still shows its order,
+                  and the frustums' images do not hide the line.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from fd_jax.completion import path_video
 
 __all__ = ["View", "scene_depth", "frustum_scale", "initial_view", "path_segments",
            "FRUSTUM_FRACTION", "SETBACK_FRACTION", "RAISE_FRACTION",
-           "PATH_SAMPLES_PER_SEGMENT"]
+           "PATH_SAMPLES_PER_SEGMENT", "PATH_LIFT"]
 
 # Display choices (not tunable per run; the viewer has no config). At these values, for
 # a wall filling I0's view, the frustums of the outward10 yaw fan cover 3% of the first
@@ -41,6 +43,7 @@ FRUSTUM_FRACTION = 0.08
 SETBACK_FRACTION = 0.5
 RAISE_FRACTION = 0.25
 PATH_SAMPLES_PER_SEGMENT = 12
+PATH_LIFT = 0.15  # above the image's top edge by this fraction of its half-height
 _EMPTY_SCENE_DEPTH_M = 1.0
 
 
@@ -84,12 +87,13 @@ def initial_view(c2ws, centers, *, fov: float) -> View:
   return View(position, look_at, -r0[:, 1].copy(), float(fov))
 
 
-def path_segments(c2ws, scale: float) -> np.ndarray:
-  """[S, 2, 3] segments of the drawn path (see the module docstring); S = 0 for one
-  camera."""
+def path_segments(c2ws, scale: float, *, fov: float) -> np.ndarray:
+  """[S, 2, 3] segments of the drawn path (see the module docstring; `fov` vertical,
+  radians); S = 0 for one camera."""
   c2ws = [np.asarray(m, np.float64) for m in c2ws]
   if len(c2ws) < 2:
     return np.zeros((0, 2, 3))
   frames = path_video.interpolate_path(c2ws, PATH_SAMPLES_PER_SEGMENT)
-  points = np.array([m[:3, 3] + scale * m[:3, 2] for m in frames])
+  local = scale * np.array([0.0, -(1.0 + PATH_LIFT) * np.tan(0.5 * fov), 1.0])
+  points = np.array([m[:3, 3] + m[:3, :3] @ local for m in frames])
   return np.stack([points[:-1], points[1:]], axis=1)

@@ -8,7 +8,8 @@ scene's up direction is -y.
 
 Scene nodes: /scene/{key} (one splat set, only the selected one visible),
 /cameras/{index:02d} (frustums, scaled to the scene; a click moves the clicking client's
-view there), /path (the run's camera path in visiting order, line segments). A client's
+view there), /path (the run's camera path in visiting order, line segments above
+the frustums' images). A client's
 first view is `layout.initial_view`: set back behind and above the cameras, looking at
 the scene's centre (sizes and positions: `fd_jax.viewer.layout`).
 GUI (live server only): the scene dropdown, the frustum image (render, mask,
@@ -177,10 +178,10 @@ class RunViewer:
       self._frustums[frame.index] = (handle, frame)
 
   def add_path(self):
-    """The path's polyline (/path; None for a run of one camera): through the centres
-    of the frustums' images in visiting order, orange at I0 fading to blue at the last
-    pose (`layout.path_segments`)."""
-    segments = layout.path_segments(self.c2ws, self._frustum_scale)
+    """The path's polyline (/path; None for a run of one camera): above the frustums'
+    images in visiting order, orange at I0 fading to blue at the last pose
+    (`layout.path_segments`)."""
+    segments = layout.path_segments(self.c2ws, self._frustum_scale, fov=self.initial_view.fov)
     if not len(segments):
       return None
     t = np.linspace(0.0, 1.0, len(segments) + 1)[:, None]
