@@ -147,6 +147,25 @@ def test_load_run_reads_a_pose_that_is_not_a_yaw(run_dir, tmp_path):
   assert run.yaw_range == (0.0, 10.0)
 
 
+def test_run_cameras_as_transforms_json_read_back(run_dir, tmp_path):
+  """A real run's cameras.json -> transforms.json (completion.path_video) -> the
+  trajectory reader gives back the cameras the viewer loads, and the image files."""
+  from fd_jax.completion import path_video
+  from fd_jax.data import trajectory
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  path = str(tmp_path / "transforms.json")
+  path_video.write_transforms(path, data)
+  back = trajectory.read_transforms(path)
+  run = run_lib.load_run(run_dir)
+  assert len(back) == len(run.frames) == 3
+  for rec, frame in zip(back, run.frames):
+    np.testing.assert_allclose(rec.viewmat, frame.viewmat, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(rec.camera().K), run.K, atol=1e-5)
+  files = [f["file_path"] for f in json.load(open(path, encoding="utf-8"))["frames"]]
+  assert files[0] == "input.png" and files[1].endswith("_inpainted.png")
+  assert all(os.path.isfile(os.path.join(run_dir, f)) for f in files)
+
+
 # -- layout: frustum size, the first view, the drawn path --------------------------------
 
 _FOV = 2 * np.arctan(36 / 60.0)  # vertical field of view of a 128x72 camera with fy = 60
