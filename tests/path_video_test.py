@@ -211,3 +211,32 @@ def test_transforms_round_trips_to_the_run_cameras(tmp_path, world):
   if world == "i0":
     np.testing.assert_allclose(np.asarray(data["frames"][0]["transform_matrix"]),
                                np.diag([1.0, -1.0, -1.0, 1.0]), atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
+def test_path_video_of_a_real_render(tmp_path):
+  """With the pipeline's Renderer: the video's frame at pose +10 is that pose's render."""
+  imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+  from fd_jax.completion.renderer import Renderer
+  from fd_jax.splatting import gaussians as gs
+  rng = np.random.default_rng(4)
+  n = 200
+  means = np.stack([rng.uniform(-2, 2, n), rng.uniform(-1, 1, n), rng.uniform(3, 5, n)], -1)
+  scene = gs.make_scene(means=means, colors=rng.uniform(0, 1, (n, 3)),
+                        scales=np.full((n, 3), 0.15), opacities=np.full(n, 0.9))
+  c = default.get_config("smoke")
+  renderer, cam0 = Renderer(c), _cam0()
+  poses = POSES[:2]  # +10, -10
+  assert path_video.write_path_video(_stage(str(tmp_path)), c, poses, renderer, scene, cam0,
+                                     print) == "path.mp4"
+  reader = imageio_ffmpeg.read_frames(str(tmp_path / "path.mp4"))
+  next(reader)
+  frames = [np.frombuffer(f, np.uint8).reshape(36, 64, 3) / 255.0 for f in reader]
+  n_seg = c.output.path_video_frames_per_segment
+  assert len(frames) == 2 * n_seg + 1
+  ref = np.clip(renderer(scene, poses[0].camera(cam0)).rgb, 0, 1)
+  psnr = -10 * np.log10(np.mean((frames[n_seg] - ref) ** 2))
+  assert psnr > 25.0, psnr  # H.264 (CRF 18, yuv420p: chroma at half size) of a 64x36 view
+  other = np.clip(renderer(scene, poses[1].camera(cam0)).rgb, 0, 1)
+  other_psnr = -10 * np.log10(np.mean((frames[n_seg] - other) ** 2))
+  assert other_psnr < psnr - 5, (psnr, other_psnr)  # and not the other pose's render

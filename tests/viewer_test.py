@@ -587,7 +587,7 @@ def test_static_export_opens_from_http_server(run_dir, tmp_path):
     shot = _settled(s, "canvas")
     assert shot.std() > 0.05  # the room, not an empty canvas
     names = set(s.page.evaluate("Object.keys(window.__viserSceneTree.getState())"))
-    assert {"/cameras/00", "/cameras/01", "/cameras/02"} <= names
+    assert {"/cameras/00", "/cameras/01", "/cameras/02", "/path"} <= names
     assert not browser.unexpected(s.errors), s.errors
 
 

@@ -39,7 +39,7 @@ __all__ = ["check_config", "rotmat_to_quat", "quat_to_rotmat", "slerp", "interpo
 VIDEO_NAME = "path"  # path.mp4 (or path.gif)
 TRANSFORMS_NAME = "transforms.json"
 # Quaternions closer than this (|cos of half the angle|) are interpolated linearly and
-# renormalised: slerp's sin(angle) denominator loses precision there (< 0.0016 degrees).
+# renormalised: slerp's sin(angle) denominator loses precision there (< 0.0002 degrees).
 _SLERP_LINEAR_DOT = 1.0 - 1e-12
 
 

@@ -4,9 +4,9 @@
                    open it through any static file server, `python -m http.server`)
   DIR/scene.viser  the same recording as a file, for viser's client `?playbackPath=`
 The recording plays the run: R0 (the input-only scene), the scene after each merge step,
-then the final scene, `seconds_per_scene` each, with the camera frustums and their
-images; the client's timeline scrubs and pauses it. GUI controls are not recorded
-(viser serializes the scene only), so the static copy has no yaw slider.
+then the final scene, `seconds_per_scene` each, with the camera frustums, their images
+and the camera path; the client's timeline scrubs and pauses it. GUI controls are not
+recorded (viser serializes the scene only), so the static copy has no yaw slider.
 """
 
 from __future__ import annotations
