@@ -147,6 +147,156 @@ def test_load_run_reads_a_pose_that_is_not_a_yaw(run_dir, tmp_path):
   assert run.yaw_range == (0.0, 10.0)
 
 
+def test_run_cameras_as_transforms_json_read_back(run_dir, tmp_path):
+  """A real run's cameras.json -> transforms.json (completion.path_video) -> the
+  trajectory reader gives back the cameras the viewer loads, and the image files."""
+  from fd_jax.completion import path_video
+  from fd_jax.data import trajectory
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  path = str(tmp_path / "transforms.json")
+  path_video.write_transforms(path, data)
+  back = trajectory.read_transforms(path)
+  run = run_lib.load_run(run_dir)
+  assert len(back) == len(run.frames) == 3
+  for rec, frame in zip(back, run.frames):
+    np.testing.assert_allclose(rec.viewmat, frame.viewmat, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(rec.camera().K), run.K, atol=1e-5)
+  files = [f["file_path"] for f in json.load(open(path, encoding="utf-8"))["frames"]]
+  assert files[0] == "input.png" and files[1].endswith("_inpainted.png")
+  assert all(os.path.isfile(os.path.join(run_dir, f)) for f in files)
+
+
+# -- layout: frustum size, the first view, the drawn path --------------------------------
+
+_FOV = 2 * np.arctan(36 / 60.0)  # vertical field of view of a 128x72 camera with fy = 60
+
+
+def _wall_scene():
+  """Splat centres on a wall 4 m ahead of I0 that fills its 128x72 view (fx = fy = 60),
+  and the cameras of a yaw fan plus a move backward (I0 first)."""
+  x, y = np.meshgrid(np.linspace(-4.3, 4.3, 41), np.linspace(-2.4, 2.4, 21))
+  centers = np.stack([x.ravel(), y.ravel(), np.full(x.size, 4.0)], -1)
+  poses = [schedule_lib.Pose.yaw(0.0), schedule_lib.Pose.yaw(10.0),
+           schedule_lib.Pose.yaw(-10.0), schedule_lib.Pose.yaw(0.0).backward(0.5)]
+  return centers, [p.matrix for p in poses]
+
+
+def _look_at_viewmat(view):
+  """World-to-camera (OpenCV axes) of a viewer camera at `position` looking at `look_at`
+  with `up` (built here independently of the viewer)."""
+  z = view.look_at - view.position
+  z /= np.linalg.norm(z)
+  x = np.cross(z, view.up)
+  x /= np.linalg.norm(x)
+  y = np.cross(z, x)
+  r = np.stack([x, y, z])  # rows: the camera's axes
+  out = np.eye(4)
+  out[:3, :3], out[:3, 3] = r, -r @ view.position
+  return out
+
+
+def _frustum_vertices(c2w, scale, fov, aspect):
+  """Apex and the four image corners of a viser frustum (the image at `scale` ahead)."""
+  h = np.tan(fov / 2)
+  corners = [np.array([sx * h * aspect, sy * h, 1.0]) * scale for sx in (-1, 1)
+             for sy in (-1, 1)]
+  return np.array([c2w[:3, 3]] + [c2w[:3, :3] @ c + c2w[:3, 3] for c in corners])
+
+
+def _screen_fraction(points, viewmat, fov, aspect):
+  """Fraction of the view's area that the bounding box of `points` covers (clipped to
+  the view), and whether every point is in front of the camera."""
+  cam = points @ viewmat[:3, :3].T + viewmat[:3, 3]
+  if np.any(cam[:, 2] <= 1e-6):
+    return 1.0, False
+  h = np.tan(fov / 2)
+  u = np.clip(cam[:, 0] / cam[:, 2] / (h * aspect), -1, 1)
+  v = np.clip(cam[:, 1] / cam[:, 2] / h, -1, 1)
+  return float((u.max() - u.min()) * (v.max() - v.min()) / 4.0), True
+
+
+def test_layout_scales_frustums_to_the_scene():
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  depth = layout.scene_depth(centers, c2ws[0])
+  assert depth == pytest.approx(np.median(np.linalg.norm(centers, axis=-1)))
+  assert 4.0 < depth < np.sqrt(4 ** 2 + 4.3 ** 2 + 2.4 ** 2)
+  assert layout.frustum_scale(depth) == pytest.approx(layout.FRUSTUM_FRACTION * depth)
+  # A scene twice as far gets frustums twice as large.
+  assert layout.frustum_scale(layout.scene_depth(2 * centers, c2ws[0])) == pytest.approx(
+      2 * layout.frustum_scale(depth))
+  assert layout.scene_depth(np.zeros((0, 3)), c2ws[0]) == 1.0
+
+
+def test_layout_first_view_is_set_back_and_shows_the_scene():
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  depth = layout.scene_depth(centers, c2ws[0])
+  scale = layout.frustum_scale(depth)
+  view = layout.initial_view(c2ws, centers, fov=_FOV)
+  # Behind the rearmost camera (z = -0.5) and above the highest (y = 0; up is -y).
+  np.testing.assert_allclose(view.position, [0.0, -layout.RAISE_FRACTION * depth,
+                                             -0.5 - layout.SETBACK_FRACTION * depth])
+  np.testing.assert_allclose(view.look_at, [0.0, 0.0, 4.0])  # the wall's centre
+  np.testing.assert_allclose(view.up, [0.0, -1.0, 0.0])
+  assert view.fov == _FOV
+  viewmat = _look_at_viewmat(view)
+  aspect = 128 / 72
+  # Every frustum is wholly in front of the first view and all together small in it ...
+  vertices = np.concatenate([_frustum_vertices(c2w, scale, _FOV, aspect) for c2w in c2ws])
+  frustums, in_front = _screen_fraction(vertices, viewmat, _FOV, aspect)
+  assert in_front and frustums < 0.06, frustums
+  # ... while the wall covers a large part of it.
+  wall, in_front = _screen_fraction(centers, viewmat, _FOV, aspect)
+  assert in_front and wall > 0.3, wall
+  # Today's placement failed this: the view at I0 sits on I0's frustum's apex.
+  at_i0 = layout.View(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0]),
+                      _FOV)
+  assert not _screen_fraction(_frustum_vertices(c2ws[0], 0.15 * depth, _FOV, aspect),
+                              _look_at_viewmat(at_i0), _FOV, aspect)[1]
+
+
+def test_layout_general_pose_path_sets_the_view_back_along_i0():
+  """A world that is not I0's frame: the first view is set back along I0's own axes."""
+  from fd_jax.viewer import layout
+  centers, c2ws = _wall_scene()
+  rng = np.random.default_rng(0)  # skewed clutter: a per-axis median would move
+  centers = np.concatenate([centers, rng.exponential(size=(300, 3)) + [0.0, 0.0, 3.0]])
+  move = schedule_lib.Pose.yaw(30.0).then(schedule_lib.Pose.pitch(20.0)).translated(
+      (1.0, 2.0, 3.0)).matrix  # world <- I0
+  moved = [move @ m for m in c2ws]
+  world_centers = centers @ move[:3, :3].T + move[:3, 3]
+  a = layout.initial_view(c2ws, centers, fov=_FOV)
+  b = layout.initial_view(moved, world_centers, fov=_FOV)
+  # (Pose.yaw's rotations are float32 values: orthonormal to ~1e-8.)
+  np.testing.assert_allclose(b.position, move[:3, :3] @ a.position + move[:3, 3], atol=1e-6)
+  np.testing.assert_allclose(b.look_at, move[:3, :3] @ a.look_at + move[:3, 3], atol=1e-6)
+  np.testing.assert_allclose(b.up, move[:3, :3] @ a.up, atol=1e-6)
+
+
+def test_layout_path_runs_through_the_frustum_images_in_order():
+  from fd_jax.viewer import layout
+  _, c2ws = _wall_scene()
+  yaws = c2ws[:3]  # a pure-rotation path: every centre at I0's
+  seg = layout.path_segments(yaws, 0.3, fov=_FOV)
+  n = layout.PATH_SAMPLES_PER_SEGMENT
+  assert seg.shape == (2 * n, 2, 3)
+  np.testing.assert_array_equal(seg[1:, 0], seg[:-1, 1])  # one polyline
+  # Just above the top edge of each frustum's image (0.3 ahead, 0.3 tan(fov/2) up), in
+  # visiting order.
+  above = 0.3 * (1 + layout.PATH_LIFT) * np.tan(_FOV / 2)
+  for k, c2w in enumerate(yaws):
+    point = seg[k * n, 0] if k < 2 else seg[-1, 1]
+    np.testing.assert_allclose(point, 0.3 * c2w[:3, 2] - above * c2w[:3, 1], atol=1e-12)
+  # Rotations about I0's centre: an arc around it, not a point.
+  np.testing.assert_allclose(np.linalg.norm(seg.reshape(-1, 3), axis=-1),
+                             np.hypot(0.3, above), atol=1e-12)
+  np.testing.assert_allclose(seg[:, :, 1], -above, atol=1e-7)  # yaw keeps the height
+  translated = layout.path_segments([c2ws[0], c2ws[3]], 0.3, fov=_FOV)
+  np.testing.assert_allclose(translated[-1, 1], [0.0, -above, -0.5 + 0.3], atol=1e-12)
+  assert layout.path_segments(c2ws[:1], 0.3, fov=_FOV).shape == (0, 2, 3)
+
+
 # -- the viser scene (a live server, no browser) ------------------------------------------
 
 
@@ -182,6 +332,28 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
     assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 2 * 128 * 72  # 2 layers
     assert len(view.splats("final")[0]) > len(view.splats("00_input")[0])
     assert sorted(view._frustums) == [0, 1, 2]
+    # Frustums scaled to the scene, the first view set back (fd_jax.viewer.layout).
+    from fd_jax.viewer import layout
+    centers = view.splats("final")[0]
+    depth = layout.scene_depth(centers, np.eye(4))
+    assert view._frustum_scale == pytest.approx(layout.FRUSTUM_FRACTION * depth)
+    assert view._frustums[0][0].scale == pytest.approx(view._frustum_scale)
+    assert server.initial_camera.position[2] == pytest.approx(
+        -layout.SETBACK_FRACTION * depth, rel=1e-5)  # behind I0 (the world is I0's frame)
+    assert server.initial_camera.position[1] < 0  # above (up is -y)
+    # The path: I0 -> +10 -> -10, joined in visiting order.
+    points = view.path.points
+    assert points.shape == (2 * layout.PATH_SAMPLES_PER_SEGMENT, 2, 3)
+    s = view._frustum_scale
+    top = s * (1 + layout.PATH_LIFT) * np.tan(view.initial_view.fov / 2)
+    for k, j in ((0, 0), (1, layout.PATH_SAMPLES_PER_SEGMENT)):
+      np.testing.assert_allclose(points[j, 0], s * view.c2ws[k][:3, 2]
+                                 - top * view.c2ws[k][:3, 1], atol=1e-5)
+    np.testing.assert_allclose(points[-1, 1], s * view.c2ws[2][:3, 2]
+                               - top * view.c2ws[2][:3, 1], atol=1e-5)
+    view.set_cameras_visible(False)
+    assert not view.path.visible and not view._frustums[1][0].visible
+    view.set_cameras_visible(True)
     view.set_image_kind("mask")
     mask = view._frustums[1][0].image
     assert mask.shape == (72, 128, 3) and set(np.unique(mask)) <= {0, 255}
@@ -191,6 +363,40 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
                                .frames[1].viewmat, atol=1e-6)
     with pytest.raises(ValueError, match="unknown scene"):
       view.show_scene("nope")
+  finally:
+    server.stop()
+
+
+def test_viewer_draws_a_general_pose_path(run_dir, tmp_path):
+  """A run whose second pose is not a yaw (pitched and moved: yaw_deg null in
+  cameras.json): its frustum sits at its own centre, the path ends at its image, the
+  first view is set back behind its centre, the yaw slider ignores it."""
+  _viser_or_skip()
+  from fd_jax import viewer
+  from fd_jax.viewer import layout
+  data = json.load(open(os.path.join(run_dir, "cameras.json"), encoding="utf-8"))
+  run = run_lib.load_run(run_dir)
+  pose = schedule_lib.Pose.pitch(8.0).translated((0.1, 0.0, -0.2))
+  cam = pose.camera(run.camera(run.frames[0]))
+  data["frames"][2].update(tag=pose.file_tag, yaw_deg=None,
+                           viewmat=np.asarray(cam.viewmat, np.float64).tolist())
+  other = tmp_path / "general"
+  shutil.copytree(run_dir, other)
+  (other / "cameras.json").write_text(json.dumps(data))
+  server, view = viewer.serve(str(other), port=0)
+  try:
+    centre = np.asarray(pose.translation)  # moved along its own (pitched) axes
+    assert centre[1] > 0.01 and centre[2] > -0.2  # pitched up: a move back also rises
+    handle = view._frustums[2][0]
+    np.testing.assert_allclose(handle.position, centre, atol=1e-6)
+    top = (1 + layout.PATH_LIFT) * np.tan(view.initial_view.fov / 2)
+    np.testing.assert_allclose(view.path.points[-1, 1], centre + view._frustum_scale * (
+        pose.matrix[:3, 2] - top * pose.matrix[:3, 1]), atol=1e-5)
+    depth = layout.scene_depth(view.splats("final")[0], np.eye(4))
+    assert server.initial_camera.position[2] == pytest.approx(
+        centre[2] - layout.SETBACK_FRACTION * depth, rel=1e-5)
+    assert view.gui["yaw"].min == 0.0 and view.gui["yaw"].max == 10.0
+    assert "step 2: pose ypr" in view.gui["views"].options[2]
   finally:
     server.stop()
 
@@ -317,9 +523,50 @@ def test_viewer_in_chromium_matches_fd_jax_render(run_dir):
       if _DOCS:
         s.page.set_viewport_size({"width": 1400, "height": 700})
         view.set_cameras_visible(True)
-        view.move_all(camera_lib.move_backward(view.yaw_camera(-15.0), 1.2))
+        for client in server.get_clients().values():  # the first view a user gets
+          view.move_client_to_initial_view(client)
         _settled(s, "canvas")
         s.screenshot(os.path.join(ROOT, "docs", "images", "viewer.png"))
+      assert not browser.unexpected(s.errors), s.errors
+  finally:
+    server.stop()
+
+
+@pytest.mark.slow
+def test_first_view_in_chromium_shows_the_scene(run_dir):
+  """A new client's view is the set-back initial view (matching fd_jax.render there),
+  and the frustums and path cover a small part of it, not the whole canvas."""
+  _browser_or_skip()
+  from fd_jax import viewer
+  server, view = viewer.serve(run_dir, port=0)
+  final = splats.load_npz(os.path.join(run_dir, "scene.npz"))
+  try:
+    with browser.session((1280, 720)) as s:  # the canvas: 1280 less the docked panel
+      s.goto(f"http://127.0.0.1:{server.get_port()}/")
+      s.wait_for("window.__viserMutable && window.__viserMutable.canvas")
+      _close_notifications(s)
+      with_cameras = _settled(s, "canvas")
+      view.set_cameras_visible(False)
+      without = _settled(s, "canvas")
+      h, w = without.shape[:2]
+      v = view.initial_view
+      z = (v.look_at - v.position) / np.linalg.norm(v.look_at - v.position)
+      x = np.cross(z, v.up)
+      x /= np.linalg.norm(x)
+      rot = np.stack([x, np.cross(z, x), z])
+      viewmat = np.eye(4)
+      viewmat[:3, :3], viewmat[:3, 3] = rot, -rot @ v.position
+      f = 0.5 * h / np.tan(0.5 * v.fov)
+      cam = camera_lib.make_camera(fx=f, fy=f, cx=w / 2, cy=h / 2, width=w, height=h,
+                                   viewmat=viewmat)
+      ref = np.clip(np.asarray(rasterizer.render(final, cam, background=jnp.zeros(3)).rgb),
+                    0, 1)
+      psnr = _psnr(without, ref)
+      changed = float(np.mean(np.abs(with_cameras - without).max(-1) > 8 / 255))
+      print(f"first view vs fd_jax.render PSNR {psnr:.2f} dB; cameras and path cover "
+            f"{100 * changed:.1f}% of it")
+      assert without.std() > 0.05 and psnr >= 25.0, psnr
+      assert changed < 0.15, changed
       assert not browser.unexpected(s.errors), s.errors
   finally:
     server.stop()
@@ -340,7 +587,7 @@ def test_static_export_opens_from_http_server(run_dir, tmp_path):
     shot = _settled(s, "canvas")
     assert shot.std() > 0.05  # the room, not an empty canvas
     names = set(s.page.evaluate("Object.keys(window.__viserSceneTree.getState())"))
-    assert {"/cameras/00", "/cameras/01", "/cameras/02"} <= names
+    assert {"/cameras/00", "/cameras/01", "/cameras/02", "/path"} <= names
     assert not browser.unexpected(s.errors), s.errors
 
 
