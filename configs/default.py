@@ -218,8 +218,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.output.turntable_frames = 24  # Frames per sweep (there and back).
   c.output.turntable_format = "mp4"  # mp4 (falls back to gif without an encoder) or gif.
   # A video of the final scene along the run's path: I0, then every pose in visiting
-  # order, slerp/lerp between consecutive cameras (path.mp4; format as the turntable's).
-  c.output.path_video = True
+  # order, slerp/lerp between consecutive cameras (path.mp4; format as the turntable's):
+  # auto = for a camera path (schedule.path / trajectory / general poses), not for the yaw
+  # schedule, whose sweep the turntable shows; on; off.
+  c.output.path_video = "auto"
   c.output.path_video_frames_per_segment = 8  # Frames from one camera to the next.
   # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
   # views expose the geometry of completed regions, which pure rotations cannot.

@@ -37,6 +37,14 @@ def test_the_loop_visits_every_step_of_the_path_and_fills_it(path_run):
     assert entry["coverage_after"] == pytest.approx(1.0, abs=2e-3)  # ... and the loop fills it
   added = [e.added for e in seen if isinstance(e, events.Lifted)]
   assert len(added) == 2 and all(a > 0 for a in added)
+  assert (workdir / "path.mp4").is_file()  # output.path_video=auto: a camera path has one
+  from fd_jax.data import trajectory  # pylint: disable=g-import-not-at-top
+  replay = trajectory.read_transforms(str(workdir / "transforms.json"))  # I0, then the steps
+  assert len(replay) == 3
+  np.testing.assert_allclose(replay[2].c2w, poses[1].matrix, atol=1e-5)
+  config.schedule.path, config.schedule.trajectory = "", str(workdir / "transforms.json")
+  again = schedule.poses_from_config(config.schedule)  # the run replayed: I0 is not a step
+  assert [p.key for p in again] == [p.key for p in poses]
   log = (workdir / "log.txt").read_text()
   assert "warning" not in log and f"step 2/2 pose {poses[1].file_tag}" in log
 

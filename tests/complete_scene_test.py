@@ -51,8 +51,9 @@ def test_smoke_run_writes_every_output(smoke_run):
                "log.txt", "contact_sheet.png", "turntable.mp4", "views/+00.png",
                "views/+10.png", "views/-10.png", "steps/01_+10_render.png",
                "steps/01_+10_mask.png", "steps/01_+10_inpainted.png",
-               "steps/02_-10_inpainted.png"):
+               "steps/02_-10_inpainted.png", "transforms.json"):
     assert (workdir / name).is_file(), name
+  assert not (workdir / "path.mp4").exists()  # path_video=auto: the yaw sweep is the turntable
   metrics = json.loads((workdir / "metrics.json").read_text())
   entry = metrics["angles"]["10"]
   assert entry["coverage_after"] == pytest.approx(1.0)

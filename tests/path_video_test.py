@@ -126,6 +126,7 @@ class _RecordingRenderer:
 def test_path_video_is_h264_with_the_expected_frames(tmp_path):
   imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
   c = default.get_config()
+  c.output.path_video = "on"  # the yaw schedule (auto writes it for camera paths only)
   c.output.path_video_frames_per_segment = 3
   cam0 = _cam0()
   renderer, notes = _RecordingRenderer(), []
@@ -150,10 +151,10 @@ def test_path_video_is_h264_with_the_expected_frames(tmp_path):
 
 def test_path_video_off_or_gif(tmp_path):
   c = default.get_config()
-  c.output.path_video = False
+  c.output.path_video = "off"
   assert path_video.write_path_video(_stage(str(tmp_path)), c, POSES, _RecordingRenderer(),
                                      None, _cam0(), print) is None
-  c.output.path_video = True
+  c.output.path_video = "on"
   c.output.turntable_format = "gif"
   c.output.path_video_frames_per_segment = 1
   assert path_video.write_path_video(_stage(str(tmp_path)), c, POSES[:2],
@@ -164,9 +165,26 @@ def test_path_video_off_or_gif(tmp_path):
   assert not os.path.exists(tmp_path / "path.mp4")
 
 
+def test_auto_writes_a_video_for_a_camera_path_not_for_the_yaw_schedule():
+  c = default.get_config()
+  assert c.output.path_video == "auto"
+  yaws = [schedule_lib.Pose.yaw(a) for a in (10.0, -10.0)]
+  assert not path_video.wanted(c.output, yaws)  # the turntable shows the yaw sweep
+  assert path_video.wanted(c.output, yaws + [schedule_lib.Pose.yaw(0.0).backward(0.2)])
+  assert path_video.wanted(c.output, [schedule_lib.Pose.pitch(5.0)])
+  c.output.path_video = "on"
+  assert path_video.wanted(c.output, yaws)
+  c.output.path_video = "off"
+  assert not path_video.wanted(c.output, [schedule_lib.Pose.pitch(5.0)])
+
+
 def test_check_config_names_the_field():
   c = default.get_config()
   path_video.check_config(c.output)
+  c.output.path_video = "yes"
+  with pytest.raises(UserError, match="output.path_video 'yes' is unknown; use auto"):
+    path_video.check_config(c.output)
+  c.output.path_video = "auto"
   c.output.path_video_frames_per_segment = 0
   with pytest.raises(UserError, match="path_video_frames_per_segment must be a whole number"):
     path_video.check_config(c.output)
@@ -225,6 +243,7 @@ def test_path_video_of_a_real_render(tmp_path):
   scene = gs.make_scene(means=means, colors=rng.uniform(0, 1, (n, 3)),
                         scales=np.full((n, 3), 0.15), opacities=np.full(n, 0.9))
   c = default.get_config("smoke")
+  c.output.path_video = "on"
   renderer, cam0 = Renderer(c), _cam0()
   poses = POSES[:2]  # +10, -10
   assert path_video.write_path_video(_stage(str(tmp_path)), c, poses, renderer, scene, cam0,

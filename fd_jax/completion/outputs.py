@@ -15,6 +15,10 @@
   views/{tag}.png      the final scene at every evaluation pose
   contact_sheet.png    those views side by side, labelled (ground truth below, if any)
   turntable.mp4/.gif   a yaw sweep over the schedule's range
+  path.mp4/.gif        the final scene along I0 and the poses in visiting order
+                       (`output.path_video`: auto = for a camera path; `path_video`)
+  transforms.json      cameras.json's cameras as a Nerfstudio transforms.json (OpenGL
+                       axes, camera-to-world; `fd_jax.data.trajectory`)
   metrics.json         per pose coverage before/after (+ PSNR/SSIM with ground truth),
                        the Gaussian count and timings
 Tags: '+10', '-30' (`fd_jax.completion.schedule.Pose.file_tag`).
@@ -28,6 +32,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from fd_jax.completion import masking
+from fd_jax.completion import path_video
 from fd_jax.completion import schedule as schedule_lib
 from fd_jax.data import writers
 from fd_jax.evaluation import metrics
@@ -144,7 +149,8 @@ def _turntable(stage, config, poses, renderer, scene, cam0, log) -> None:
 
 def write_final(stage, config, view, poses, eval_poses, scene, renderer, initial_observed,
                 cameras, log) -> dict:
-  """scene.ply/.npz, cameras.json, views/, contact sheet, turntable; returns the metrics
+  """scene.ply/.npz, cameras.json (and as Nerfstudio's transforms.json), views/, contact
+  sheet, turntable, path video; returns the metrics
   dict (per-pose entries under "angles", keyed by `Pose.key`)."""
   ply.write_ply(stage.file("scene.ply"), gs.compact(scene))
   save_scene(stage.file("scene.npz"), scene)
@@ -160,6 +166,8 @@ def write_final(stage, config, view, poses, eval_poses, scene, renderer, initial
                   contact_sheet(poses, renders, view.ground_truth))
   if config.output.turntable:
     _turntable(stage, config, poses, renderer, scene, view.camera, log)
+  path_video.write_path_video(stage, config, poses, renderer, scene, view.camera, log)
+  path_video.write_transforms(stage.file(path_video.TRANSFORMS_NAME), cameras)
   for a, e in per_angle.items():
     log(f"  pose {a:>6}: coverage {100 * e['coverage_before']:.1f}% -> "
         f"{100 * e['coverage_after']:.1f}%" +

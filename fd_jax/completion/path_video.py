@@ -27,7 +27,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from fd_jax.data import io as io_lib
+from fd_jax.data import writers
 from fd_jax.data import trajectory
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
@@ -44,7 +44,11 @@ _SLERP_LINEAR_DOT = 1.0 - 1e-12
 
 
 def check_config(output_cfg) -> None:
-  """UserError for a bad `output.path_video_frames_per_segment` (before any work)."""
+  """UserError for a bad `output.path_video` or `path_video_frames_per_segment` (before
+  any work)."""
+  if output_cfg.path_video not in ("auto", "on", "off"):
+    raise UserError(f"output.path_video {output_cfg.path_video!r} is unknown; use auto (a "
+                    "video for a camera path, not for the yaw schedule), on or off")
   n = output_cfg.path_video_frames_per_segment
   if isinstance(n, bool) or not isinstance(n, int) or n < 1:
     raise UserError(f"output.path_video_frames_per_segment must be a whole number >= 1, got "
@@ -161,12 +165,19 @@ def _video_cameras(cameras, frames_per_segment: int) -> list[camera_lib.Camera]:
   return out
 
 
+def wanted(output_cfg, poses) -> bool:
+  """`output.path_video`: on, off, or auto = on when a visited pose is not a published yaw
+  pose (a camera path, whose moves the turntable's yaw sweep does not show)."""
+  if output_cfg.path_video == "auto":
+    return any(p.yaw_deg is None or p.backward_m for p in poses)
+  return output_cfg.path_video == "on"
+
+
 def write_path_video(stage, config, poses, renderer, scene, cam0, log) -> str | None:
   """Renders `scene` along I0 then `poses` (visiting order) to `path.mp4` (`path.gif`
   when `output.turntable_format` is gif or no H.264 encoder is installed, said in the
-  log); returns the file name, or None with `output.path_video` off or a single
-  camera (no path)."""
-  if not config.output.path_video or not poses:
+  log); returns the file name, or None when not `wanted` or without poses."""
+  if not poses or not wanted(config.output, poses):
     return None
   cameras = _video_cameras(path_cameras(cam0, poses),
                            int(config.output.path_video_frames_per_segment))
@@ -174,11 +185,11 @@ def write_path_video(stage, config, poses, renderer, scene, cam0, log) -> str | 
   fmt = config.output.turntable_format
   if fmt == "mp4":
     try:
-      io_lib.save_mp4(stage.file(f"{VIDEO_NAME}.mp4"), frames)
+      writers.save_mp4(stage.file(f"{VIDEO_NAME}.mp4"), frames)
       return f"{VIDEO_NAME}.mp4"
     except RuntimeError as e:
       log(f"note: {e}; writing {VIDEO_NAME}.gif instead")
-  io_lib.save_gif(stage.file(f"{VIDEO_NAME}.gif"), frames)
+  writers.save_gif(stage.file(f"{VIDEO_NAME}.gif"), frames)
   return f"{VIDEO_NAME}.gif"
 
 

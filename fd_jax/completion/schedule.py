@@ -267,6 +267,11 @@ def _trajectory_poses(schedule_cfg) -> list[Pose]:
     if not records:
       raise UserError(f"schedule.trajectory {schedule_cfg.trajectory} holds one camera, which "
                       "trajectory_frame=first makes I0: give at least two")
+  # I0's own camera (a run's transforms.json starts with it) is the input, not a pose.
+  records = [r for r in records if not np.allclose(r.c2w, np.eye(4), atol=1e-6)]
+  if not records:
+    raise UserError(f"schedule.trajectory {schedule_cfg.trajectory} holds only I0's camera; "
+                    "give cameras that move")
   return _distinct([Pose.from_matrix(r.c2w) for r in records],
                    f"schedule.trajectory {schedule_cfg.trajectory}")
 
