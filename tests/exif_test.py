@@ -15,9 +15,8 @@ FOCAL_35MM, FOCAL, X_RES, UNIT, EXIF_WIDTH = 41989, 37386, 41486, 41488, 40962
 def _save(path, tags, *, size=(120, 80), fmt="JPEG"):
   e = Image.Exif()
   e[271] = "fd_jax test"  # Make: Pillow drops a sub-IFD under an empty IFD0 from PNGs
-  sub = e.get_ifd(0x8769)
-  for tag, value in tags.items():
-    sub[tag] = value
+  if tags:  # assigned as a dict: Pillow 10.0 (the floor) drops edits of get_ifd()'s dict
+    e[0x8769] = dict(tags)
   Image.fromarray(np.zeros((size[1], size[0], 3), np.uint8)).save(path, format=fmt, exif=e)
   return str(path)
 

@@ -517,9 +517,11 @@ def _jpeg(path, width, height, tags=None, *, in_ifd0=False):
   rgb = np.random.default_rng(6).integers(0, 256, (height, width, 3), np.uint8)
   exif = Image.Exif()
   exif[271] = "fd_jax test"  # Make, so that the file always has an EXIF block
-  ifd = exif if in_ifd0 else exif.get_ifd(0x8769)
-  for tag, value in (tags or {}).items():
-    ifd[tag] = value
+  if in_ifd0:
+    for tag, value in (tags or {}).items():
+      exif[tag] = value
+  elif tags:  # assigned as a dict: Pillow 10.0 (the floor) drops edits of get_ifd()'s dict
+    exif[0x8769] = dict(tags)
   Image.fromarray(rgb).save(path, format="JPEG", exif=exif)
   return str(path)
 
