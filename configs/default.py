@@ -229,6 +229,18 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   return configs.apply_variants(c, variants, VARIANTS)
 
 
+def add_executor_fields(section: ml_collections.ConfigDict) -> None:
+  """How a program runs its independent units (fd_jax/executor.py): the fields of
+  `eval` (experiments/evaluate.py) and `batch` (experiments/complete_folder.py)."""
+  section.executor = "local"  # local (this process, in order) or ray (one task per unit).
+  # ray: "" starts a local cluster for the run, "auto" joins this machine's (`ray start`),
+  # HOST:PORT joins that head node's cluster.
+  section.ray_address = ""
+  section.ray_cpus_per_task = 1.0  # Resources each Ray task declares (fractions allowed).
+  section.ray_gpus_per_task = 0.0
+  section.ray_max_retries = 3  # Re-runs of a task whose worker process died.
+
+
 def smoke(c: ml_collections.ConfigDict) -> None:
   """A seconds-long run: 128x72, two poses, short optimisation."""
   c.input.width, c.input.height = 128, 72

@@ -7,6 +7,8 @@ r"""Evaluation on a folder in the Replica-20 layout (the paper's protocol, Table
       --config.data.root=DIR --config.methods=flashdreamer,r0_only,step5
   # one of 4 shards (an array job); then experiments/merge_results.py:
   python experiments/evaluate.py ... --config.eval.shard_index=2 --config.eval.num_shards=4
+  # one Ray task per (method, scene) on a running cluster (docs/scaling.md):
+  python experiments/evaluate.py ... --config.eval.executor=ray --config.eval.ray_address=auto
 Every pipeline field is under `pipeline`, e.g. --config.pipeline.inpaint.backend=opencv_ns.
 """
 
@@ -76,6 +78,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
   c.eval.shard_index = 0  # This process evaluates scenes shard_index, +num_shards, ...
   c.eval.num_shards = 1
+  # One (method, scene) unit at a time here, or one Ray task each (docs/scaling.md):
+  # executor, ray_address, ray_cpus_per_task, ray_gpus_per_task, ray_max_retries.
+  default.add_executor_fields(c.eval)
 
   # Multi-view consistency of each method's views (fd_jax.evaluation.view_consistency):
   # pairs of consecutive evaluation views in ascending angle order.

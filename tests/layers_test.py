@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Lowest first. A module may import fd_jax modules of its own layer or a lower one (module
 # names are matched by prefix; the first match wins).
 LAYERS = (
-    ("errors", ("fd_jax.errors", "fd_jax.progress", "fd_jax.allocator")),
+    ("errors", ("fd_jax.errors", "fd_jax.progress", "fd_jax.allocator", "fd_jax.executor")),
     # Pure numerical helpers used across packages: image metrics and FID/KID (by the
     # pipeline's outputs and the evaluation), the evaluation's file layout, robust depth
     # alignment (by the learned-depth backend and the completion loop).
@@ -28,7 +28,7 @@ LAYERS = (
     ("programs", ("fd_jax.cli",)),
     ("api", ("fd_jax",)),  # fd_jax/__init__.py: the public API
 )
-HEAVY = ("torch", "diffusers", "transformers", "accelerate", "patchmatch", "viser",
+HEAVY = ("torch", "diffusers", "transformers", "accelerate", "patchmatch", "viser", "ray",
          "playwright", "skimage", "scipy")
 
 

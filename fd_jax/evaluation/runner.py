@@ -46,6 +46,7 @@ import dataclasses
 import json
 import os
 import time
+import uuid
 import warnings
 
 import jax
@@ -53,6 +54,7 @@ import ml_collections
 import numpy as np
 
 from fd_jax import backends
+from fd_jax import executor as executor_lib
 from fd_jax.completion import masking, pipeline, reproject, stages
 from fd_jax.completion.renderer import Renderer
 from fd_jax.data import inputs, replica
@@ -69,7 +71,7 @@ from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["KINDS", "DEPRECATED", "Method", "method_label", "method_from_config",
            "methods_from_config", "apply_overrides", "shard", "select_scenes", "check_dataset", "angle_key", "SceneEvaluator",
-           "record_path", "result_path", "feature_path"]
+           "EvalJob", "EvalUnit", "evaluate_unit", "record_path", "result_path", "feature_path"]
 
 KINDS = ("pipeline", "r0_only", "warp_inpaint_2d", "warp_homography", "warp_depth_2d")
 _2D_KINDS = ("warp_inpaint_2d", "warp_homography", "warp_depth_2d")
@@ -481,9 +483,64 @@ def dataset_root(config, workdir: str) -> str:
   return root
 
 
+@dataclasses.dataclass(frozen=True)
+class EvalJob:
+  """What the (method, scene) units of one evaluation share. Picklable (it travels to Ray
+  workers with every unit); `token` names the job, so that a process builds its
+  `SceneEvaluator` (compiled renderers, feature extractors) once per job."""
+
+  config: ml_collections.ConfigDict  # the whole evaluation config
+  workdir: str
+  root: str
+  angles: tuple[float, ...]
+  frame_size: tuple[int, int]  # (width, height) of the dataset's frames
+  token: str
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalUnit:
+  """One method on one scene: the unit both executors schedule (`evaluate_unit`)."""
+
+  job: EvalJob
+  method: Method
+  scene: str
+
+  def __str__(self) -> str:
+    return f"{self.method.name} on scene {self.scene}"
+
+
+# This process's evaluator of the current job (`EvalJob.token` -> SceneEvaluator): the
+# driver's for the local executor, a Ray worker's own for the units it runs.
+_EVALUATORS: dict[str, SceneEvaluator] = {}
+
+
+def _evaluator(job: EvalJob, log=lambda line: None) -> SceneEvaluator:
+  if job.token not in _EVALUATORS:
+    extractors, clip = _extractors(job.config.metrics, log)
+    settings = view_consistency.settings_from_config(job.config.consistency,
+                                                     frame_size=job.frame_size)
+    _EVALUATORS.clear()
+    _EVALUATORS[job.token] = SceneEvaluator(job.root, job.workdir, job.angles,
+                                            extractors=extractors, clip=clip,
+                                            consistency=settings)
+  return _EVALUATORS[job.token]
+
+
+def evaluate_unit(unit: EvalUnit) -> tuple[dict, list[str]]:
+  """Evaluates one method on one scene (`SceneEvaluator.run`; skipped when its record
+  exists): the task body of both executors. Returns (record, the lines it logged)."""
+  evaluator = _evaluator(unit.job)
+  lines = []
+  evaluator.log = lines.append
+  record = evaluator.run(unit.job.config.pipeline, unit.method, unit.scene,
+                         seed=int(unit.job.config.seed))
+  return record, lines
+
+
 def run(config, workdir: str) -> dict | None:
-  """Evaluates `config.methods` on this shard's scenes; returns the table (one shard)
-  or None (several shards: assemble them with experiments/merge_results.py)."""
+  """Evaluates `config.methods` on this shard's scenes with `eval.executor` (local or
+  ray, `fd_jax.executor`); returns the table (one shard) or None (several shards:
+  assemble them with experiments/merge_results.py)."""
   angles = [float(a) for a in config.eval.angles]
   bad = [a for a in angles if a not in replica.ANGLES]
   if bad or not angles:
@@ -492,6 +549,7 @@ def run(config, workdir: str) -> dict | None:
   methods = methods_from_config(config)
   index, num = int(config.eval.shard_index), int(config.eval.num_shards)
   shard([], index, num)  # checks the indices before any work
+  executor = executor_lib.settings_from_config(config.eval, "eval")
   if os.path.exists(workdir) and not os.path.isdir(workdir):
     raise UserError(f"workdir {workdir} exists and is not a folder")
   root = dataset_root(config, workdir)
@@ -500,10 +558,11 @@ def run(config, workdir: str) -> dict | None:
   captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
   needs_captions = any(c.backend == "mapping" and not c.mapping_file for c in captioning)
   size = check_dataset(root, mine, angles, captions=needs_captions)
-  settings = view_consistency.settings_from_config(config.consistency, frame_size=size)
+  view_consistency.settings_from_config(config.consistency, frame_size=size)  # checks
   log = ProgressLog(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"))
 
-  extractors, clip = _extractors(config.metrics, log)  # fails before anything is written
+  job = EvalJob(config, workdir, root, tuple(angles), tuple(size), uuid.uuid4().hex)
+  _evaluator(job, log)  # its feature extractors fail before anything is written
   workdir_lib.check_writable_folder(workdir)
   os.makedirs(workdir, exist_ok=True)
   writers.save_json(os.path.join(workdir, f"config.shard{index}-of-{num}.json"),
@@ -512,19 +571,41 @@ def run(config, workdir: str) -> dict | None:
   writers.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
-  evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip,
-                             consistency=settings, log=log)
-  for k, s in enumerate(mine, start=1):
-    for m in methods:
-      evaluator.run(config.pipeline, m, s, seed=int(config.seed))
-    log(f"scene {s} done ({k}/{len(mine)}; {log.eta(k, len(mine))})")
+  units = [EvalUnit(job, m, s) for s in mine for m in methods]
+  _run_units(units, executor, len(methods), len(mine), log)
   log.save("a")
   if num > 1:
     log(f"shard {index}/{num} done; when every shard is, run: python experiments/"
         f"merge_results.py --workdir {workdir} --config <the same config>")
     return None
-  extractor = next(iter(extractors), None)
+  extractor = next(iter(_evaluator(job).extractors), None)
   table = eval_table.assemble(workdir, [m.name for m in methods], angles, extractor=extractor)
   eval_table.write_table(workdir, table, extractor=extractor)
   log(f"table: {os.path.join(workdir, 'table.md')}")
   return table
+
+
+def _run_units(units, executor, num_methods: int, num_scenes: int, log) -> None:
+  """Every unit through the executor; logs each unit's lines and "scene s done" once all
+  methods of s have finished. On Ray, units that have a record are not submitted."""
+  finished = {}
+
+  def on_result(unit, result):
+    for line in result[1]:
+      log(line)
+    finished[unit.scene] = finished.get(unit.scene, 0) + 1
+    if finished[unit.scene] == num_methods:
+      k = sum(n == num_methods for n in finished.values())
+      log(f"scene {unit.scene} done ({k}/{num_scenes}; {log.eta(k, num_scenes)})")
+
+  if executor.executor != "local":
+    done = [os.path.isfile(record_path(u.job.workdir, u.method.name, u.scene)) for u in units]
+    if any(done):
+      log(f"{sum(done)} of {len(units)} (method, scene) unit(s) have records already")
+    for u, d in zip(units, done):
+      if d:
+        on_result(u, ({}, []))
+    units = [u for u, d in zip(units, done) if not d]
+    log(f"submitting {len(units)} unit(s) to Ray")
+  executor_lib.run_units(evaluate_unit, units, executor, on_result=on_result, log=log,
+                         label=str)
