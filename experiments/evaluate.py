@@ -6,6 +6,8 @@ r"""Evaluates methods on a Replica-20-layout dataset: per-angle FID, KID, CLIP, 
 Writes WORKDIR/results/{method}/{angle}/{scene}.png, table.json, table.md, plot.png
 (see fd_jax/evaluation/runner.py and table.py); a re-run skips finished scenes (every
 record is written atomically), and shards may share WORKDIR (docs/outputs.md).
+  # one Ray task per (method, scene) on the cluster of this machine (docs/scaling.md):
+  python experiments/evaluate.py ... --config.eval.executor=ray --config.eval.ray_address=auto
 """
 
 from fd_jax import cli

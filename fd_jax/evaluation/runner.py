@@ -38,6 +38,8 @@ multi-view consistency of the method's views in ascending angle order
 (`fd_jax.evaluation.view_consistency`): the 3D kinds through their rendered depth, the 2D
 kinds through the exact homography (pure rotations) or I0's depth carried to the view.
 `fd_jax.evaluation.table` turns the records into the table.
+`run` hands the (method, scene) units (`EvalUnit`) to `eval.executor` (`fd_jax.executor`:
+local, or one Ray task each); `evaluate_unit` is the body of either.
 """
 
 from __future__ import annotations
@@ -572,13 +574,16 @@ def run(config, workdir: str) -> dict | None:
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
   units = [EvalUnit(job, m, s) for s in mine for m in methods]
-  _run_units(units, executor, len(methods), len(mine), log)
+  try:
+    _run_units(units, executor, len(methods), len(mine), log)
+    extractor = next(iter(_evaluator(job).extractors), None)
+  finally:
+    _EVALUATORS.pop(job.token, None)  # its renderers and images go with the run
   log.save("a")
   if num > 1:
     log(f"shard {index}/{num} done; when every shard is, run: python experiments/"
         f"merge_results.py --workdir {workdir} --config <the same config>")
     return None
-  extractor = next(iter(_evaluator(job).extractors), None)
   table = eval_table.assemble(workdir, [m.name for m in methods], angles, extractor=extractor)
   eval_table.write_table(workdir, table, extractor=extractor)
   log(f"table: {os.path.join(workdir, 'table.md')}")
