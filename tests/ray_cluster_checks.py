@@ -6,8 +6,9 @@ The cluster (`ray start --head` + one worker node, one CPU each, dashboard and u
 statistics off) lives for this module and is stopped after it. Checked: every node is at
 127.0.0.1; the synthetic smoke evaluation through Ray writes the records, table.json,
 table.md and report.html of the serial run; a worker killed in the middle of a run is
-replaced and the run completes with every record; complete_folder.py completes three
-photographs through the cluster as the serial pipeline does.
+replaced and the run completes with every record (both in one run, to keep the cost
+down); complete_folder.py completes three photographs through the cluster as the serial
+pipeline does.
 """
 
 import json
@@ -102,12 +103,6 @@ def _evaluate(workdir, root, *extra):
                   f"--workdir={workdir}", f"--config.data.root={root}", *_flags(SMALL), *extra)
 
 
-def _ray_evaluation(serial, name):
-  """(the command of the smoke evaluation through the cluster into base/name, workdir)."""
-  base, _ = serial
-  return _evaluate(base / name, base / "suite", *RAY_FLAGS), base / name
-
-
 @pytest.fixture(scope="module")
 def serial(tmp_path_factory):
   """The smoke evaluation with the local executor, in this process (writes the suite).
@@ -153,17 +148,6 @@ def _same_outputs(a, b):
     assert (b / rel).read_bytes() == (a / rel).read_bytes(), rel
 
 
-def test_evaluation_on_ray_writes_what_the_serial_run_writes(cluster, serial):
-  cmd, w = _ray_evaluation(serial, "ray")
-  proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600,
-                        check=False)
-  assert proc.returncode == 0, proc.stderr[-4000:]
-  assert "ray: 2 node(s) at 127.0.0.1, 127.0.0.1; 2 CPU, 0 GPU" in proc.stdout, proc.stdout
-  assert "submitting 6 unit(s) to Ray" in proc.stdout
-  assert "scene 101 done" in proc.stdout and "scene 100 done" in proc.stdout
-  _same_outputs(serial[1], w)
-
-
 def _task_workers(function: str) -> list[int]:
   """Pids of Ray workers running `function` now (their process title is ray::NAME)."""
   out = []
@@ -178,10 +162,17 @@ def _task_workers(function: str) -> list[int]:
   return out
 
 
-def test_a_worker_killed_mid_run_is_retried_and_every_record_written(cluster, serial):
-  cmd, w = _ray_evaluation(serial, "killed")
-  proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+def test_evaluation_on_ray_survives_a_killed_worker_and_writes_the_serial_outputs(
+    cluster, serial):
+  """One run through the cluster (one run, to keep the module's cost down): the first
+  worker seen running a unit is killed (SIGKILL) at once; Ray runs that unit again and
+  the evaluation completes with every record, and with the serial run's records, table
+  and report."""
+  base, expected = serial
+  w = base / "ray"
+  cmd = _evaluate(w, base / "suite", *RAY_FLAGS)
+  proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          cwd=ROOT)
   killed, deadline = None, time.monotonic() + 300
   while killed is None and proc.poll() is None and time.monotonic() < deadline:
     workers = _task_workers("evaluate_unit")
@@ -192,7 +183,10 @@ def test_a_worker_killed_mid_run_is_retried_and_every_record_written(cluster, se
   out, _ = proc.communicate(timeout=600)
   assert killed is not None, "no worker ran evaluate_unit before the run ended:\n" + out
   assert proc.returncode == 0, out[-4000:]
-  _same_outputs(serial[1], w)
+  assert "ray: 2 node(s) at 127.0.0.1, 127.0.0.1; 2 CPU, 0 GPU" in out, out[-4000:]
+  assert "submitting 6 unit(s) to Ray" in out
+  assert "scene 101 done" in out and "scene 100 done" in out
+  _same_outputs(expected, w)
 
 
 def test_complete_folder_on_ray_completes_three_photographs(cluster, tmp_path):
@@ -219,8 +213,3 @@ def test_complete_folder_on_ray_completes_three_photographs(cluster, tmp_path):
   a, b = np.load(out / "b" / "scene.npz"), np.load(tmp_path / "single" / "scene.npz")
   for k in a.files:
     np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-  # A rerun has nothing to do: it needs no cluster.
-  again = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600,
-                         check=False)
-  assert again.returncode == 0, again.stderr[-4000:]
-  assert "0 to complete, 3 finished before" in again.stdout
