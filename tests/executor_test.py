@@ -110,6 +110,6 @@ def test_programs_on_a_ray_cluster_in_a_network_namespace_of_its_own():
   out = proc.stdout + proc.stderr
   assert proc.returncode == 0, out[-6000:]
   summary = [line for line in proc.stdout.splitlines() if re.match(r"^\d+ passed", line)]
-  assert summary and re.match(r"^3 passed in ", summary[-1]), out[-3000:]
+  assert summary and re.match(r"^4 passed in ", summary[-1]), out[-3000:]
   assert "skipped" not in summary[-1] and "failed" not in summary[-1], summary[-1]
   print(proc.stdout[-1500:])  # the cluster's start time and CPU seconds (pytest -s)

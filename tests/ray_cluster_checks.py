@@ -8,9 +8,10 @@ statistics off) lives for this module and is stopped after it. Checked: every no
 table.md and report.html of the serial run; a worker killed in the middle of a run is
 replaced and the run completes with every record (both in one run, to keep the cost
 down); complete_folder.py completes three photographs through the cluster as the serial
-pipeline does.
+pipeline does; an error inside a task comes back as itself.
 """
 
+import dataclasses
 import json
 import os
 import resource
@@ -31,8 +32,10 @@ if os.environ.get("FD_JAX_RAY_NETNS") != "1":
 # pylint: disable=g-import-not-at-top,wrong-import-position
 import batch_test
 from configs import eval_synthetic
-from fd_jax.completion import pipeline
+from fd_jax import executor
+from fd_jax.completion import batch, pipeline
 from fd_jax.data import workdir as workdir_lib
+from fd_jax.errors import UserError
 from fd_jax.evaluation import runner
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
@@ -128,6 +131,25 @@ def test_every_node_of_the_cluster_is_at_loopback(cluster):
     assert ray.cluster_resources()["CPU"] == 2
   finally:
     ray.shutdown()
+
+
+def test_a_task_user_error_comes_back_as_itself_and_unfit_requests_are_refused(
+    cluster, tmp_path):
+  """A UserError raised inside a task (a photograph too small for the pipeline) is raised
+  by run_units as that UserError; a task asking for a GPU the cluster lacks is refused
+  before anything is submitted."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  Image.new("RGB", (20, 20)).save(tmp_path / "tiny.png")
+  unit = batch.PhotoUnit(batch_test.tiny_config().pipeline, str(tmp_path / "tiny.png"),
+                         str(tmp_path / "out"))
+  on_ray = executor.ExecutorSettings("ray", cluster, 1.0, 0.0, 1, "batch")
+  with pytest.raises(UserError, match="is 20x20; images must be at least 32 px a side"):
+    executor.run_units(batch.complete_photo, [unit], on_ray, log=lambda line: None)
+  gpu = dataclasses.replace(on_ray, ray_gpus_per_task=1.0)
+  with pytest.raises(UserError, match="a task asks for 1 CPU and 1 GPU but the Ray cluster "
+                                      "has 2 CPU and 0 GPU; lower batch.ray_cpus_per_task"):
+    executor.run_units(batch.complete_photo, [unit], gpu, log=lambda line: None)
+  assert not (tmp_path / "out").exists()
 
 
 def _same_outputs(a, b):
