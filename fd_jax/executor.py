@@ -3,7 +3,7 @@
 A unit is one (method, scene) of an evaluation (`fd_jax.evaluation.runner`) or one
 photograph of a batch (`fd_jax.completion.batch`). Both executors call the same function:
 
-  settings = executor.settings_from_config(config.eval)      # eval.executor, eval.ray_*
+  settings = executor.settings_from_config(config.eval, "eval")  # eval.executor, eval.ray_*
   executor.run_units(fn, units, settings, on_result=..., log=log)
 
 `fn(unit) -> result` must be a module-level function (Ray pickles it by reference; every
@@ -18,7 +18,9 @@ atomically and skip finished units, so a retried task only redoes unfinished wor
          itself). `ray_address`: "" starts a local cluster for this run (dashboard off),
          "auto" joins the cluster of this machine (`ray start`), HOST:PORT joins that
          cluster's head. Ray's usage statistics are off unless the user set
-         RAY_USAGE_STATS_ENABLED. Results arrive in completion order.
+         RAY_USAGE_STATS_ENABLED. Results arrive in completion order. A request that
+         the cluster's nodes cannot meet at the start (more CPUs or GPUs per task than
+         it has) is a UserError before anything is submitted.
 
 `on_result(unit, result)` is called in this process for every finished unit (the order
 of `units` for local, completion order for ray); `run_units` returns the results in the
