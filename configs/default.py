@@ -223,6 +223,21 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # schedule, whose sweep the turntable shows; on; off.
   c.output.path_video = "auto"
   c.output.path_video_frames_per_segment = 8  # Frames from one camera to the next.
+  # The scene after each step (the viewer's "after step i"): counts = no file, cameras.json
+  # says how many of scene.ply's Gaussians each step had (merges only append), shown at
+  # their final values; all = every step's own scene in full float32 (scenes/*.npz, ~100
+  # MB each at 1200x680) and the final pytree as scene.npz; final = scene.npz only; none =
+  # neither (the viewer shows the final scene only).
+  c.output.step_scenes = "counts"
+  # Per-step images in steps/: inpainted = the hole mask and the completed view (what the
+  # fit, transforms.json and the viewer's frustums use); all = also the scene's render
+  # there before inpainting (~0.7 MB a step at 1200x680).
+  c.output.step_images = "inpainted"
+  # The contact sheet's width at most (px): its columns are shrunk to fit (0 = full size).
+  c.output.contact_sheet_width = 1920
+  # Write files on a background thread while the next stage runs (all of them are
+  # written, and any error raised, before the run commits its workdir).
+  c.output.background = True
   # Also evaluate every yaw after moving back this far (metres; 0 = off): translated
   # views expose the geometry of completed regions, which pure rotations cannot.
   c.output.eval_backward = 0.0

@@ -47,12 +47,16 @@ def smoke_run(tmp_path_factory):
 @pytest.mark.slow
 def test_smoke_run_writes_every_output(smoke_run):
   workdir = smoke_run
-  for name in ("config.json", "caption.txt", "scene.ply", "scene.npz", "metrics.json",
+  for name in ("config.json", "caption.txt", "scene.ply", "metrics.json",
                "log.txt", "contact_sheet.png", "turntable.mp4", "views/+00.png",
-               "views/+10.png", "views/-10.png", "steps/01_+10_render.png",
+               "views/+10.png", "views/-10.png",
                "steps/01_+10_mask.png", "steps/01_+10_inpainted.png",
                "steps/02_-10_inpainted.png", "transforms.json"):
     assert (workdir / name).is_file(), name
+  # The defaults keep no per-step scene files, no scene.npz beside the PLY and no step
+  # renders (output.step_scenes=counts, output.step_images=inpainted).
+  for name in ("scene.npz", "scenes", "steps/01_+10_render.png"):
+    assert not (workdir / name).exists(), name
   assert not (workdir / "path.mp4").exists()  # path_video=auto: the yaw sweep is the turntable
   metrics = json.loads((workdir / "metrics.json").read_text())
   entry = metrics["angles"]["10"]

@@ -459,9 +459,10 @@ def test_pipeline_smoke_run_with_flash3d(tmp_path):
   metrics = json.loads((workdir / "metrics.json").read_text())
   # Both layers of I0 with the 8 px band (kept by default), plus new ones.
   assert metrics["num_gaussians"] > 2 * (128 + 16) * (72 + 16)
-  with np.load(workdir / "scene.npz") as scene:
-    assert scene["sh"].shape[1:] == (4, 3) and int(scene["sh_degree"]) == 1
-    assert np.isfinite(scene["means"]).all()
+  from fd_jax.splatting import ply  # pylint: disable=g-import-not-at-top
+  scene = ply.read_ply(workdir / "scene.ply")  # the final scene (no scene.npz by default)
+  assert np.asarray(scene.sh).shape[1:] == (4, 3) and scene.sh_degree == 1
+  assert np.isfinite(np.asarray(scene.means)).all()
   for name in ("scene.ply", "views/+10.png", "contact_sheet.png"):
     assert (workdir / name).is_file(), name
 

@@ -126,10 +126,10 @@ def test_same_seed_gives_bit_identical_outputs(two_runs):
   first, second, dirs, _ = two_runs
   for a, b in zip(jax.tree_util.tree_leaves(first.scene), jax.tree_util.tree_leaves(second.scene)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-  for name in ("scene.npz", "scenes/02_-10.npz"):
-    with np.load(os.path.join(dirs[0], name)) as x, np.load(os.path.join(dirs[1], name)) as y:
-      for k in x.files:
-        np.testing.assert_array_equal(x[k], y[k])
+  for name in ("scene.ply", "cameras.json"):  # the final scene; each step's count of it
+    with open(os.path.join(dirs[0], name), "rb") as x, open(os.path.join(dirs[1], name),
+                                                            "rb") as y:
+      assert x.read() == y.read(), name
   for sub in ("views", "steps"):
     for f in sorted(os.listdir(os.path.join(dirs[0], sub))):
       with open(os.path.join(dirs[0], sub, f), "rb") as x, open(os.path.join(dirs[1], sub, f),

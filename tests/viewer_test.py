@@ -1,9 +1,8 @@
 """The run viewer: splat conversion, run loading, the viser scene, view.py, the browser.
 
-The run fixture is written here the way the pipeline writes a run (cameras.json,
-input.png, scenes/*.npz, steps/*.png, scene.npz), from the synthetic room and the
-geometric predictor: R0 from I0 and its exact depth, then per pose the Gaussians of the
-pixels R_{i-1} leaves uncovered, lifted from the room's true view there.
+The run fixture is a real smoke run of the pipeline with the default outputs
+(cameras.json, input.png, steps/*.png, scene.ply; each step's scene as a count of the
+final scene's Gaussians); tests/outputs_test.py checks the other `output.step_scenes`.
 """
 
 import json
@@ -116,7 +115,11 @@ def test_load_run_reads_frames_and_names_problems(run_dir, tmp_path):
   assert [f.tag for f in run.frames] == ["input", "+10", "-10"]
   assert run.yaw_range == (-10.0, 10.0)
   assert run.caption.startswith("a small test room")
-  assert set(run.frames[1].images) == {"render", "mask", "inpainted"}
+  assert set(run.frames[1].images) == {"mask", "inpainted"}  # output.step_images default
+  assert run.final_scene.endswith("scene.ply")  # no scene.npz by default
+  assert [f.scene_count for f in run.frames] == [2 * 128 * 72, *[f.scene_count for f in
+                                                                 run.frames[1:]]]
+  assert run.frames[0].scene_count < run.frames[1].scene_count < run.frames[2].scene_count
   cam = run.camera(run.frames[1])
   np.testing.assert_allclose(np.asarray(cam.viewmat), run.frames[1].viewmat, atol=1e-6)
   with pytest.raises(UserError, match="not a run .*cameras.json"):
@@ -328,8 +331,7 @@ def test_viewer_builds_every_scene_and_switches(run_dir):
     view.gui["scene"].value = "R0 (input only)"  # as the dropdown would
     view.show_scene("00_input")
     assert not view._nodes["final"].visible and view._nodes["00_input"].visible
-    r0 = splats.load_npz(os.path.join(run_dir, "scenes", "00_input.npz"))
-    assert len(view.splats("00_input")[0]) == gs.num_valid(r0) == 2 * 128 * 72  # 2 layers
+    assert len(view.splats("00_input")[0]) == 2 * 128 * 72  # R0: 2 layers
     assert len(view.splats("final")[0]) > len(view.splats("00_input")[0])
     assert sorted(view._frustums) == [0, 1, 2]
     # Frustums scaled to the scene, the first view set back (fd_jax.viewer.layout).
@@ -490,7 +492,7 @@ def test_viewer_in_chromium_matches_fd_jax_render(run_dir):
   from fd_jax import viewer
   server, view = viewer.serve(run_dir, port=0)
   url = f"http://127.0.0.1:{server.get_port()}/"
-  final = splats.load_npz(os.path.join(run_dir, "scene.npz"))
+  final = splats.load_scene(os.path.join(run_dir, "scene.ply"))
   try:
     with browser.session((1400, _CANVAS[1])) as s:
       s.goto(url)
@@ -539,7 +541,7 @@ def test_first_view_in_chromium_shows_the_scene(run_dir):
   _browser_or_skip()
   from fd_jax import viewer
   server, view = viewer.serve(run_dir, port=0)
-  final = splats.load_npz(os.path.join(run_dir, "scene.npz"))
+  final = splats.load_scene(os.path.join(run_dir, "scene.ply"))
   try:
     with browser.session((1280, 720)) as s:  # the canvas: 1280 less the docked panel
       s.goto(f"http://127.0.0.1:{server.get_port()}/")

@@ -2,9 +2,15 @@
 
   Timer           wall seconds per stage (metrics.json `timing_s`): the time from the
                   event that starts a stage to the event that ends it (`ENDS`), callbacks
-                  excluded; `outputs` is the time `OutputWriter` spends writing.
+                  excluded; `outputs` is the time `OutputWriter` spends writing (with
+                  a background writer: preparing files, and waiting for it at the end).
   OutputWriter    the workdir's files (`fd_jax.completion.outputs`); on `Finished` the
-                  final outputs and metrics.json, kept as `.metrics`.
+                  final outputs and metrics.json, kept as `.metrics`. With
+                  `output.background` the files are written by a
+                  `fd_jax.data.background.BackgroundWriter` while the loop goes on;
+                  `Finished` waits for every one (a writer's error is raised there, or at
+                  the next event), so the run commits complete files only; `abort()`
+                  (the runner's clean-up on failure) stops it.
   ProgressLogger  the progress lines (`fd_jax.progress.ProgressLog`), saved to log.txt on
                   `Finished`.
 
@@ -22,6 +28,7 @@ import numpy as np
 from fd_jax.completion import events as ev
 from fd_jax.completion import hosts as hosts_lib
 from fd_jax.completion import outputs
+from fd_jax.data import background
 from fd_jax.data import writers
 from fd_jax.progress import ProgressLog
 from fd_jax.splatting import gaussians as gs
@@ -69,6 +76,11 @@ class OutputWriter:
     self.stage, self.config, self.renderer, self.log, self.timing = (stage, config, renderer,
                                                                      log, timing)
     self.metrics = None
+    self.files = background.BackgroundWriter(enabled=bool(config.output.background))
+
+  def abort(self) -> None:
+    """Stops the file writer (jobs not started are dropped); for the runner's clean-up."""
+    self.files.abort()
 
   @contextlib.contextmanager
   def _timed(self):
@@ -79,6 +91,7 @@ class OutputWriter:
       self.timing["outputs"] += time.perf_counter() - t
 
   def __call__(self, event) -> None:
+    self.files.check()  # a failed write stops the run at the next event
     if isinstance(event, ev.RunStarted):
       self.view, self.poses, self.eval_poses = event.view, event.poses, event.eval_poses
     elif isinstance(event, ev.Captioned):
@@ -86,18 +99,21 @@ class OutputWriter:
     elif isinstance(event, ev.Predicted):
       with self._timed():
         self.cameras = outputs.write_start(self.stage, self.config, self.view, event.scene,
-                                           self.caption)
+                                           self.caption, submit=self.files.submit)
     elif isinstance(event, ev.Covered):
       self.initial_observed = event.observed
     elif isinstance(event, ev.StepFinished):
       with self._timed():
-        outputs.write_step(self.stage, self.cameras, event.step, event.pose, event.camera,
-                           event.observation, event.completed, event.state.scene)
+        outputs.write_step(self.stage, self.config, self.cameras, event.step, event.pose,
+                           event.camera, event.observation, event.completed,
+                           event.state.scene, submit=self.files.submit)
     elif isinstance(event, ev.Finished):
       with self._timed():
         result = outputs.write_final(self.stage, self.config, self.view, self.poses,
                                      self.eval_poses, event.state.scene, self.renderer,
-                                     self.initial_observed, self.cameras, self.log)
+                                     self.initial_observed, self.cameras, self.log,
+                                     submit=self.files.submit)
+        self.files.close()  # every file written (or the first error raised) before commit
       result["timing_s"] = timing_seconds(self.timing)
       result["rasterizer"] = native.describe()  # which path the renders ran (native / XLA)
       writers.save_json(self.stage.file("metrics.json"), result)

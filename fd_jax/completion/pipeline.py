@@ -82,6 +82,7 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
   given = hosts.given() if hosts is not None else ()
   hosts = hosts_lib.resolve(config, hosts)
   stage = workdir_lib.StagedWorkdir(workdir, overwrite=overwrite)
+  writer = None
   try:
     renderer = renderer or Renderer(config)
     writer, built_in = callbacks_lib.built_in(stage, config, renderer, timer)
@@ -96,6 +97,8 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
     stage.commit()
     return Completion(writer.metrics, state.scene, scene0, view, caption)
   except BaseException:
+    if writer is not None:
+      writer.abort()  # its thread writes into the stage: stopped before the stage goes
     stage.discard()
     raise
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from fd_jax import backends
 from fd_jax.completion import hosts as hosts_lib
 from fd_jax.completion import optimise
+from fd_jax.completion import outputs
 from fd_jax.completion import path_video
 from fd_jax.completion import schedule as schedule_lib
 from fd_jax.data import inputs
@@ -38,6 +39,7 @@ def validate_config(config, hosts: hosts_lib.Hosts | None = None) -> None:
   if not float(config.output.eval_backward) >= 0:
     raise UserError(f"output.eval_backward must be >= 0 metres, got {config.output.eval_backward}")
   path_video.check_config(config.output)
+  outputs.check_config(config.output)
   if config.output.turntable_format not in ("mp4", "gif"):
     raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
                     "use mp4 or gif")

@@ -7,8 +7,11 @@
                              "viewmat": [[4x4]] world-to-camera (OpenCV axes),
                              "image" (frame 0: input.png) or "render", "mask",
                              "inpainted" (steps/{i:02d}_{tag}_*.png; mask white = hole),
-                             "scene": "scenes/{i:02d}_{tag}.npz" (after merge step i)}]}
-  scene.npz     the final scene
+                             "scene": the scene after merge step i (R0 for frame 0):
+                                      "scenes/{i:02d}_{tag}.npz" (output.step_scenes=all),
+                                      or "scene.ply" with "scene_count": n, its first n
+                                      Gaussians (counts); absent: not kept}]}
+  scene.npz     the final scene (output.step_scenes all / final), else scene.ply
 Paths in cameras.json are relative to the workdir. A folder without cameras.json is
 not a run (UserError).
 """
@@ -40,6 +43,7 @@ class Frame:
   viewmat: np.ndarray  # [4, 4] world-to-camera
   images: dict  # kind (IMAGE_KINDS) -> absolute path of an existing PNG
   scene: str | None  # absolute path of the scene after this step (R0 for frame 0)
+  scene_count: int | None = None  # only the first n Gaussians of `scene` (None: all)
 
   @property
   def label(self) -> str:
@@ -56,7 +60,7 @@ class Run:
   K: np.ndarray  # [3, 3] pixels  pylint: disable=invalid-name
   caption: str
   frames: list  # [Frame], frame 0 = the input view
-  final_scene: str  # absolute path of scene.npz
+  final_scene: str  # absolute path of scene.npz, or of scene.ply without one
   background: tuple  # RGB in [0, 1]: config.json's render.background (black if absent)
 
   def camera(self, frame: Frame) -> camera_lib.Camera:
@@ -113,10 +117,15 @@ def load_run(workdir: str) -> Run:
       images = {kind: existing(fr[kind], f"{where}.{kind}") for kind in IMAGE_KINDS
                 if fr.get(kind)}
       scene = existing(fr["scene"], f"{where}.scene") if fr.get("scene") else None
+      count = fr.get("scene_count")
+      if count is not None and (isinstance(count, bool) or not isinstance(count, int)
+                                or count < 0):
+        raise UserError(f"{where}.scene_count must be a count of Gaussians, got {count!r}")
       yaw = None if fr["yaw_deg"] is None else float(fr["yaw_deg"])
       frames.append(Frame(int(fr["index"]), str(fr["tag"]), yaw,
                           float(fr.get("backward_m", 0.0)),
-                          _matrix(fr["viewmat"], (4, 4), f"{where}.viewmat"), images, scene))
+                          _matrix(fr["viewmat"], (4, 4), f"{where}.viewmat"), images, scene,
+                          count))
     except UserError:
       raise
     except (KeyError, TypeError, ValueError) as e:
@@ -127,7 +136,8 @@ def load_run(workdir: str) -> Run:
   if not caption and os.path.isfile(os.path.join(workdir, "caption.txt")):
     with open(os.path.join(workdir, "caption.txt"), encoding="utf-8") as f:
       caption = f.read().strip()
-  final = existing("scene.npz", "the final scene")
+  final = (os.path.join(workdir, "scene.npz") if os.path.isfile(os.path.join(workdir, "scene.npz"))
+           else existing("scene.ply", "the final scene"))
   return Run(workdir, width, height, k, caption, frames, final, _background(workdir))
 
 

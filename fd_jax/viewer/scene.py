@@ -29,8 +29,8 @@ from fd_jax.viewer import layout
 from fd_jax.viewer import run as run_lib
 from fd_jax.viewer import splats
 
-__all__ = ["import_viser", "SceneChoice", "scene_choices", "camera_pose", "RunViewer",
-           "FINAL"]
+__all__ = ["import_viser", "SceneChoice", "scene_choices", "SceneSplats", "camera_pose",
+           "RunViewer", "FINAL"]
 
 FINAL = "final"
 _FRUSTUM_COLOUR = {0: (230, 159, 0)}  # I0 in orange, the schedule in blue
@@ -52,18 +52,53 @@ def import_viser():
 class SceneChoice:
   key: str  # node name under /scene/
   label: str  # the dropdown entry
-  path: str  # .npz file
+  path: str  # .npz or .ply file
+  count: int | None = None  # its first `count` Gaussians only (None: all)
 
 
 def scene_choices(run: run_lib.Run) -> list[SceneChoice]:
-  """The final scene, then R0 and the scene after each merge step (those on disk)."""
+  """The final scene, then R0 and the scene after each merge step (those the run kept:
+  a file, or a count of the final scene's Gaussians)."""
   out = [SceneChoice(FINAL, "final scene", run.final_scene)]
   for f in run.frames:
     if f.scene is None:
       continue
     label = "R0 (input only)" if f.index == 0 else f"after step {f.index} (yaw {f.tag})"
-    out.append(SceneChoice(f"{f.index:02d}_{f.tag}", label, f.scene))
+    out.append(SceneChoice(f"{f.index:02d}_{f.tag}", label, f.scene, f.scene_count))
   return out
+
+
+class SceneSplats:
+  """`scenes(key)`: the viser splats (`splats.to_viser`) of the `scene_choices(run)` entry
+  `key`, converted on first use and cached (switching back is instant). A choice with a
+  count is a prefix of its file's splats: the file is converted once (the final scene's
+  own, when it is that file), then sliced."""
+
+  def __init__(self, run: run_lib.Run):
+    self.run = run
+    self.choices = scene_choices(run)
+    self._splats = {}  # key -> converted arrays
+    self._files = {}  # path -> converted arrays of a file that steps take prefixes of
+
+  def __call__(self, key: str):
+    if key not in self._splats:
+      choice = next(c for c in self.choices if c.key == key)
+      if choice.count is None:
+        self._splats[key] = splats.to_viser(splats.load_scene(choice.path))
+      else:
+        whole = self._file(choice.path)
+        if choice.count > len(whole[0]):
+          raise UserError(f"{choice.path} holds {len(whole[0])} Gaussians, fewer than the "
+                          f"{choice.count} of {choice.label}; the run's files do not match")
+        self._splats[key] = tuple(a[:choice.count] for a in whole)
+    return self._splats[key]
+
+  def _file(self, path: str):
+    if path == self.run.final_scene:
+      return self(FINAL)
+    if path not in self._files:
+      self._files[path] = splats.to_viser(splats.load_scene(path))
+    return self._files[path]
 
 
 def camera_pose(camera: camera_lib.Camera):
@@ -106,8 +141,8 @@ class RunViewer:
   def __init__(self, server, run: run_lib.Run, *, background=(0.0, 0.0, 0.0),
                gui: bool = True):
     self.server, self.run = server, run
-    self.choices = scene_choices(run)
-    self._splats = {}  # key -> converted arrays (cached: switching back is instant)
+    self._scenes = SceneSplats(run)
+    self.choices = self._scenes.choices
     self._nodes = {}  # key -> splat handle
     self._frustums = {}
     self._lock = threading.Lock()
@@ -138,10 +173,8 @@ class RunViewer:
   # -- scene --------------------------------------------------------------------------
 
   def splats(self, key: str):
-    if key not in self._splats:
-      choice = next(c for c in self.choices if c.key == key)
-      self._splats[key] = splats.to_viser(splats.load_npz(choice.path))
-    return self._splats[key]
+    """(centers, covariances, rgbs, opacities) of scene `key` (`SceneSplats`)."""
+    return self._scenes(key)
 
   def add_scene_node(self, key: str, *, visible: bool):
     centers, covs, rgbs, opacities = self.splats(key)
@@ -241,7 +274,9 @@ class RunViewer:
     gui = self.server.gui
     labels = {c.label: c.key for c in self.choices}
     scene = gui.add_dropdown("scene", tuple(labels), initial_value=self.choices[0].label)
-    images = gui.add_dropdown("camera images", ("inpainted", "render", "mask"),
+    kinds = tuple(k for k in ("inpainted", "render", "mask")  # those the run kept
+                  if any(k in f.images for f in self.run.frames[1:])) or ("inpainted",)
+    images = gui.add_dropdown("camera images", kinds,
                               initial_value=self.image_kind,
                               hint="what the frustum of each schedule pose shows")
     show = gui.add_checkbox("show cameras", True)

@@ -17,8 +17,9 @@ import numpy as np
 
 from fd_jax.errors import UserError
 from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import ply
 
-__all__ = ["to_viser", "load_npz", "SCENE_KEYS"]
+__all__ = ["to_viser", "load_npz", "load_scene", "first", "SCENE_KEYS"]
 
 SCENE_KEYS = ("means", "quats", "log_scales", "opacity_logits", "sh", "valid")
 
@@ -33,6 +34,33 @@ def to_viser(scene: gs.GaussianScene):
   rgbs = np.clip(np.asarray(gs.sh_dc_to_rgb(sh[:, 0]), np.float32), 0.0, 1.0)
   return (means.astype(np.float32), covariances.astype(np.float32), rgbs,
           opacities.reshape(-1, 1).astype(np.float32))
+
+
+def load_scene(path: str, count: int | None = None) -> gs.GaussianScene:
+  """The scene of a run's file: a `.ply` (`fd_jax.splatting.ply.read_ply`) or an npz
+  (`load_npz`); with `count`, its first `count` Gaussians only (cameras.json's
+  `scene_count`: a step's scene within the final one)."""
+  if path.endswith(".ply"):
+    if not os.path.isfile(path):
+      raise UserError(f"scene file {path} is missing")
+    try:
+      scene = ply.read_ply(path)
+    except (ValueError, OSError) as e:
+      raise UserError(f"{path} is not a 3DGS PLY file: {e}") from None
+  else:
+    scene = load_npz(path)
+  return scene if count is None else first(scene, count, where=path)
+
+
+def first(scene: gs.GaussianScene, count: int, *, where: str = "scene") -> gs.GaussianScene:
+  """The first `count` valid Gaussians of `scene` (in slot order), compacted."""
+  keep = np.flatnonzero(np.asarray(scene.valid))
+  if count > len(keep):
+    raise UserError(f"{where} holds {len(keep)} Gaussians, fewer than the "
+                    f"{count} a step of the run had; the run's files do not match")
+  keep = keep[:count]
+  return gs.make_scene(**{k: np.asarray(getattr(scene, k))[keep] for k in SCENE_KEYS},
+                       sh_degree=scene.sh_degree)
 
 
 def load_npz(path: str) -> gs.GaussianScene:
