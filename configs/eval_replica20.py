@@ -76,6 +76,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
   c.eval.shard_index = 0  # This process evaluates scenes shard_index, +num_shards, ...
   c.eval.num_shards = 1
+  # Keep each pipeline method's own workdir W/runs/{method}/{scene}/ (PLY, steps, views:
+  # ~150 MB a scene at 1200x680). False: removed once the scene's record is written (the
+  # tables and the report read only results/, features/ and records/).
+  c.eval.keep_runs = False
 
   # Multi-view consistency of each method's views (fd_jax.evaluation.view_consistency):
   # pairs of consecutive evaluation views in ascending angle order.

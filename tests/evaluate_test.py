@@ -73,7 +73,7 @@ def test_full_pipeline_method_writes_results_records_and_table(smoke_evaluation)
     for a in ("-10", "+20"):
       for s in ("7", "8"):
         assert Image.open(w / "results" / m / a / f"{s}.png").size == (120, 68)
-  assert (w / "runs" / "flashdreamer" / "7" / "scene.ply").is_file()
+  assert not (w / "runs").exists()  # eval.keep_runs=False: the pipeline's workdirs removed
   table = json.loads((w / "table.json").read_text())
   cell = table["flashdreamer"]["+20"]
   assert cell["n"] == 2
@@ -130,7 +130,6 @@ def test_pipeline_views_are_consistent_and_per_view_noise_is_not(data, smoke_eva
 def test_smoke_evaluation_writes_strict_json(smoke_evaluation):
   docs = strict_json.all_json(str(smoke_evaluation))
   assert "table.json" in docs and "records/flashdreamer/7.json" in docs
-  assert "runs/flashdreamer/8/metrics.json" in docs
   assert all(abs(x) < 1e300 for d in docs.values() for x in strict_json.numbers(d))
 
 

@@ -382,3 +382,29 @@ def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
             < recs["warp_homography"]["angles"][k]["psnr"]), k
   assert recs["warp_depth_2d"]["kind"] == "warp_depth_2d"
   assert recs["warp_depth_2d"]["label"] == "warp_depth_2d"
+
+
+def test_pipeline_runs_are_removed_unless_kept(tiny, tmp_path):
+  """eval.keep_runs=False (the default) removes W/runs/{m}/{s}/ once the record is
+  written, keeping what the tables and the report read; True keeps the run's workdir.
+  The record is the same either way."""
+  assert eval_replica20.get_config().eval.keep_runs is False
+  p = tiny["config"].pipeline.copy_and_resolve_references()  # the fixture's stays as it is
+  p.schedule.angles = (20.0,)  # one pose at 64x36, as tests/tiny_runs.py
+  method = evaluation.method_from_config("flashdreamer", eval_replica20.method("pipeline"))
+  recs = {}
+  for keep in (False, True):
+    w = tmp_path / f"keep{keep}"
+    ev = evaluation.SceneEvaluator(str(tiny["data"]), str(w), TINY_ANGLES,
+                                   consistency=SETTINGS, log=lambda m: None, keep_runs=keep)
+    recs[keep] = ev.run(p, method, "5", seed=0)
+    assert os.path.isfile(evaluation.record_path(str(w), "flashdreamer", "5"))
+    for a in TINY_ANGLES:
+      assert os.path.isfile(evaluation.result_path(str(w), "flashdreamer", a, "5"))
+    assert (w / "runs").exists() == keep
+    if keep:
+      assert (w / "runs" / "flashdreamer" / "5" / "scene.ply").is_file()
+  for r in recs.values():
+    r.pop("timing_s")
+    r.pop("pipeline_timing_s")
+  assert recs[False] == recs[True]

@@ -12,7 +12,10 @@ record means the (method, scene) is complete and a re-run skips it):
   W/records/{m}/{s}.json                   {"angles": {a: {psnr, ssim, psnr_hole,
                                             hole_fraction, clip}}, "consistency",
                                             "caption", "timing_s"}
-  W/runs/{m}/{s}/                          the pipeline's own workdir (pipeline methods)
+  W/runs/{m}/{s}/                          the pipeline's own workdir (pipeline methods;
+                                            removed once the record is written unless
+                                            `keep_runs`, eval.keep_runs: the tables and the
+                                            report read none of it)
 
 Method kinds (`Method.kind`):
   pipeline         the full FlashDreamer loop (fd_jax.completion.pipeline) with the method's config
@@ -45,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 import warnings
 
@@ -260,11 +264,14 @@ class SceneEvaluator:
   results and of the ground truth are saved for `eval_table`); `clip`: a
   `features.CLIPEmbedder` or None (then records hold no clip score); `consistency`: a
   `view_consistency.ConsistencySettings` or None (then records hold no consistency).
+  `keep_runs`: keep each pipeline method's own workdir W/runs/{m}/{s}/ (~150 MB at
+  1200x680) instead of removing it once the record is written.
   """
 
   def __init__(self, root: str, workdir: str, angles, *, extractors=None, clip=None,
-               consistency=None, log=print):
+               consistency=None, log=print, keep_runs: bool = False):
     self.root, self.workdir = root, workdir
+    self.keep_runs = bool(keep_runs)
     self.angles = [float(a) for a in angles]
     self.extractors = dict(extractors or {})
     self.clip = clip
@@ -397,6 +404,8 @@ class SceneEvaluator:
     self._save_truth_features(scene)
     record["timing_s"] = round(time.perf_counter() - t0, 2)
     writers.save_json(rec_path, record)
+    if method.kind == "pipeline" and not self.keep_runs:
+      _remove_run(run_dir)
     self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
              + " ".join(_fmt_db(record["angles"][angle_key(a)]["psnr"]) for a in self.angles))
     return record
@@ -429,6 +438,16 @@ class SceneEvaluator:
       }
       per_angle[angle_key(a)] = entry
     return {"angles": per_angle}
+
+
+def _remove_run(run_dir: str) -> None:
+  """Removes a pipeline run's workdir, then runs/{m}/ and runs/ when left empty."""
+  shutil.rmtree(run_dir)
+  for folder in (os.path.dirname(run_dir), os.path.dirname(os.path.dirname(run_dir))):
+    try:
+      os.rmdir(folder)
+    except OSError:  # not empty (another scene or method), or gone
+      break
 
 
 def _all_rotations(cams) -> bool:
@@ -513,7 +532,8 @@ def run(config, workdir: str) -> dict | None:
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
       f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
   evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip,
-                             consistency=settings, log=log)
+                             consistency=settings, log=log,
+                             keep_runs=bool(config.eval.keep_runs))
   for k, s in enumerate(mine, start=1):
     for m in methods:
       evaluator.run(config.pipeline, m, s, seed=int(config.seed))
