@@ -384,6 +384,7 @@ def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
   assert recs["warp_depth_2d"]["label"] == "warp_depth_2d"
 
 
+@pytest.mark.slow
 def test_pipeline_runs_are_removed_unless_kept(tiny, tmp_path):
   """eval.keep_runs=False (the default) removes W/runs/{m}/{s}/ once the record is
   written, keeping what the tables and the report read; True keeps the run's workdir.

@@ -54,6 +54,7 @@ def _frames(workdir):
     return json.load(f)["frames"]
 
 
+@pytest.mark.slow
 def test_step_scenes_modes_write_what_they_say(runs):
   w, done = runs["counts"]
   files = _files(w)
@@ -88,6 +89,7 @@ def test_step_scenes_modes_write_what_they_say(runs):
   assert [c.key for c in scene_lib.scene_choices(run_lib.load_run(w))] == ["final"]
 
 
+@pytest.mark.slow
 def test_every_mode_writes_the_same_final_scene_and_images(runs):
   """The modes change which scene files exist, nothing else: the PLY, views and
   metrics are byte-identical, and so are those of a run without the writer thread."""
@@ -104,6 +106,7 @@ def test_every_mode_writes_the_same_final_scene_and_images(runs):
   assert set(_files(runs["sync"][0])) == set(_files(base))
 
 
+@pytest.mark.slow
 def test_the_npz_scenes_match_the_ply(runs):
   w, done = runs["all"]
   from_ply = ply.read_ply(os.path.join(w, "scene.ply"))
@@ -119,6 +122,7 @@ def _viewer_splats(workdir):
   return {c.key: scenes(c.key) for c in scenes.choices}
 
 
+@pytest.mark.slow
 def test_viewer_from_counts_equals_viewer_from_full_scenes(runs):
   """Without optimisation (nothing changes a Gaussian after its merge) the viewer's
   every step, built from scene.ply and the counts, is bit for bit the one built from
@@ -138,6 +142,7 @@ def test_viewer_from_counts_equals_viewer_from_full_scenes(runs):
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_viewer_names_a_count_beyond_the_scene_file(runs, tmp_path):
   w, _ = runs["counts"]
   data = json.load(open(os.path.join(w, "cameras.json"), encoding="utf-8"))
@@ -157,6 +162,7 @@ def test_viewer_names_a_count_beyond_the_scene_file(runs, tmp_path):
     run_lib.load_run(str(tmp_path))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("background", [True, False])
 def test_a_failed_write_leaves_no_workdir_and_keeps_the_previous_run(runs, tmp_path,
                                                                       monkeypatch, background):
