@@ -81,6 +81,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # One (method, scene) unit at a time here, or one Ray task each (docs/scaling.md):
   # executor, ray_address, ray_cpus_per_task, ray_gpus_per_task, ray_max_retries.
   default.add_executor_fields(c.eval)
+  # Keep each pipeline method's own workdir W/runs/{method}/{scene}/ (PLY, steps, views:
+  # ~150 MB a scene at 1200x680). False: removed once the scene's record is written (the
+  # tables and the report read only results/, features/ and records/).
+  c.eval.keep_runs = False
 
   # Multi-view consistency of each method's views (fd_jax.evaluation.view_consistency):
   # pairs of consecutive evaluation views in ascending angle order.
