@@ -1,11 +1,17 @@
 """Session setup of the test suite.
 
 * tests/ is importable (reference_rasterizer, tiny_models, browser helpers).
-* JAX's persistent compilation cache points at a folder of this test session
-  (JAX_COMPILATION_CACHE_DIR, unless the caller set one), so the pytest-xdist workers and
-  the programs the tests start as subprocesses (they inherit the environment) reuse each
-  other's compiled executables instead of compiling the same shapes again. The folder is
-  removed when the session ends.
+* JAX's persistent compilation cache (JAX_COMPILATION_CACHE_DIR, unless the caller set
+  one) points at the checkout's `.cache/jax-tests/` (FD_JAX_TEST_JAX_CACHE names another
+  folder; `session` means a temporary folder of this session, removed at its end). The
+  pytest-xdist workers and the programs the tests start as subprocesses (they inherit the
+  environment) reuse each other's compiled executables, and a later `make test` reuses
+  this one's: the suite's CPU time is mostly XLA compiling the same programs. Entries are
+  keyed by the lowered program, the compile options and the jax/jaxlib versions, so a
+  changed function compiles afresh; the folder is capped (LRU) at 2 GB; `make clean`
+  removes it.
+* Test files run heaviest first (`_HEAVY_FIRST`), so the last file a worker takes is a
+  short one and the two workers finish together.
 * The rasterizer's path is decided once, up front, and printed at the top of the output:
   the native CPU kernels, or the XLA paths with the reason. Where a C++ compiler exists, or
   FD_JAX_KERNELS=native is set (CI does), a failed kernel build stops the session with
@@ -25,12 +31,28 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _OWN_CACHE = "FD_JAX_TEST_OWNS_JAX_CACHE"
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-  os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="fd_jax-test-jax-cache-")
-  os.environ[_OWN_CACHE] = os.environ["JAX_COMPILATION_CACHE_DIR"]
-# Cache what takes a while to compile; tiny programs compile faster than a disk round trip.
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+  _cache = os.environ.get("FD_JAX_TEST_JAX_CACHE") or os.path.join(ROOT, ".cache", "jax-tests")
+  if _cache == "session":
+    _cache = tempfile.mkdtemp(prefix="fd_jax-test-jax-cache-")
+    os.environ[_OWN_CACHE] = _cache
+  os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+# Every executable: a warm cache then skips nearly all compiling (measured on
+# native_kernels_test + rasterizer_test: 362 CPU s cold, 79 warm), and writing the small
+# ones costs little (18 MB for those two files).
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
+
+# The files that cost most CPU (docs/results.md, "Test suite time"), run first in this
+# order; the rest follow in their usual order. A file missing here only runs later.
+_HEAVY_FIRST = (
+    "native_kernels_test.py", "rasterizer_test.py", "flash3d_test.py", "evaluate_test.py",
+    "cli_errors_test.py", "complete_scene_test.py", "fidelity_test.py", "executor_test.py",
+    "batch_test.py", "optimise_test.py", "stages_test.py", "docs_snippets_test.py",
+    "pipeline_stages_test.py", "events_test.py", "viewer_test.py", "diffusion_inpaint_test.py",
+)
 if os.environ.get("PYTEST_XDIST_WORKER"):
   os.environ.setdefault("FD_JAX_NATIVE_THREADS", "1")
 
@@ -52,6 +74,13 @@ def _rasterizer_path() -> str:
                 f"build: {info['reason']} (fix the build, or run with FD_JAX_KERNELS=xla "
                 "to test the XLA paths alone)", returncode=3)
   return native.summary(info)
+
+
+def pytest_collection_modifyitems(session, config, items):  # pylint: disable=unused-argument
+  """Heaviest files first (a stable sort: each file's tests keep their order, and every
+  xdist worker collects the same order)."""
+  rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+  items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
 
 
 def pytest_sessionstart(session):

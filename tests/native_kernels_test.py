@@ -181,9 +181,20 @@ def test_backend_choice(monkeypatch):
     native.backend()
 
 
+def _tiny_source(monkeypatch, tmp_path):
+  """Points native.SOURCE at a small valid C++ file: the build's caching and loading are
+  the same code for any source, and this one compiles in a fraction of a second (the real
+  kernels' ~20 s build is done once per session, and once more by `fault_build`)."""
+  src = tmp_path / "native_kernels.cc"
+  src.write_text('extern "C" int fd_jax_tiny_kernel(int x) { return x + 1; }\n')
+  monkeypatch.setattr(native, "SOURCE", src)
+
+
 def test_build_is_cached_and_reports_a_missing_compiler(monkeypatch, tmp_path):
+  _tiny_source(monkeypatch, tmp_path)
   monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path / "cache"))
   first = native.build()
+  assert first.is_file() and first.stat().st_size > 0
   mtime = first.stat().st_mtime_ns
   assert native.build() == first and first.stat().st_mtime_ns == mtime  # not rebuilt
   assert [p.name for p in first.parent.iterdir()] == [first.name]  # no temporary left
@@ -462,7 +473,8 @@ def test_insisting_on_native_without_a_compiler_is_a_one_line_user_error(monkeyp
 
 
 def test_a_damaged_cached_library_is_a_clear_build_error(monkeypatch, tmp_path):
-  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path))
+  _tiny_source(monkeypatch, tmp_path)
+  monkeypatch.setenv("FD_JAX_CACHE_DIR", str(tmp_path / "cache"))
   lib = native.build()
   lib.write_bytes(b"not a shared object")
   native._load.cache_clear()  # pylint: disable=protected-access
