@@ -14,8 +14,6 @@ from fd_jax import cli
 
 ROOT = cli.repo_root(__file__)
 
-from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top,wrong-import-position
-
 _CONFIG = cli.define_config("configs/default.py")
 _WORKDIR = cli.define_workdir()
 _OVERWRITE = cli.define_overwrite()
@@ -24,6 +22,8 @@ _OVERWRITE = cli.define_overwrite()
 def main(argv):
   cli.no_extra_args(argv)
   cli.check_workdir(_WORKDIR.value)
+  # Imported here: a slip in the flags is answered before the ~2 s JAX import.
+  from fd_jax.completion import pipeline  # pylint: disable=import-outside-toplevel
   pipeline.run(_CONFIG.value, _WORKDIR.value, overwrite=_OVERWRITE.value)
 
 

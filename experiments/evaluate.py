@@ -14,8 +14,6 @@ from fd_jax import cli
 
 ROOT = cli.repo_root(__file__)
 
-from fd_jax.evaluation import runner as evaluation  # pylint: disable=g-import-not-at-top,wrong-import-position
-
 _CONFIG = cli.define_config("configs/eval_synthetic.py")
 _WORKDIR = cli.define_workdir(help_string="Output folder (shared by shards; resumable).")
 
@@ -23,6 +21,8 @@ _WORKDIR = cli.define_workdir(help_string="Output folder (shared by shards; resu
 def main(argv):
   cli.no_extra_args(argv)
   cli.check_workdir(_WORKDIR.value)
+  # Imported here: a slip in the flags is answered before the ~2 s JAX import.
+  from fd_jax.evaluation import runner as evaluation  # pylint: disable=import-outside-toplevel
   evaluation.run(_CONFIG.value, _WORKDIR.value)
 
 
