@@ -64,4 +64,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/rasterize_bench.py
 
 clean:
-	rm -rf $(VENV) $(FLOOR) *.egg-info .pytest_cache .cache
+	rm -rf $(VENV) $(FLOOR) *.egg-info .pytest_cache

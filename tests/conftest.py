@@ -2,14 +2,15 @@
 
 * tests/ is importable (reference_rasterizer, tiny_models, browser helpers).
 * JAX's persistent compilation cache (JAX_COMPILATION_CACHE_DIR, unless the caller set
-  one) points at the checkout's `.cache/jax-tests/` (FD_JAX_TEST_JAX_CACHE names another
-  folder; `session` means a temporary folder of this session, removed at its end). The
+  one) points at `jax-tests/` in fd_jax's cache folder, beside the native kernels'
+  (FD_JAX_CACHE_DIR, default ~/.cache/fd_jax; FD_JAX_TEST_JAX_CACHE names another folder,
+  `session` a temporary folder of this session, removed at its end: a cold run). The
   pytest-xdist workers and the programs the tests start as subprocesses (they inherit the
   environment) reuse each other's compiled executables, and a later `make test` reuses
   this one's: the suite's CPU time is mostly XLA compiling the same programs. Entries are
   keyed by the lowered program, the compile options and the jax/jaxlib versions, so a
-  changed function compiles afresh; the folder is capped (LRU) at 2 GB; `make clean`
-  removes it.
+  changed function compiles afresh, and clones of the repository share it; the folder is
+  capped (least recently used entries go) at 2 GB.
 * Test files run heaviest first (`_HEAVY_FIRST`), so the last file a worker takes is a
   short one and the two workers finish together.
 * The rasterizer's path is decided once, up front, and printed at the top of the output:
@@ -31,10 +32,12 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _OWN_CACHE = "FD_JAX_TEST_OWNS_JAX_CACHE"
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-  _cache = os.environ.get("FD_JAX_TEST_JAX_CACHE") or os.path.join(ROOT, ".cache", "jax-tests")
+  _cache = os.environ.get("FD_JAX_TEST_JAX_CACHE") or os.path.join(
+      os.environ.get("FD_JAX_CACHE_DIR") or os.path.join(
+          os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "fd_jax"),
+      "jax-tests")
   if _cache == "session":
     _cache = tempfile.mkdtemp(prefix="fd_jax-test-jax-cache-")
     os.environ[_OWN_CACHE] = _cache
