@@ -46,8 +46,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # deprecated old name), warp_inpaint_2d (R0 rendered at each angle,
   # holes inpainted), warp_homography (I0 at its own resolution warped exactly by the
   # rotation's homography K R K^-1, holes inpainted by the same inpainter and prompt),
-  # warp_depth_2d (I0 at the working resolution forward-warped through its depth with a
-  # z-buffer, holes inpainted likewise; exact for translations too).
+  # warp_depth_2d (I0 at its own resolution forward-warped through its depth, carried
+  # there from the working resolution, with a z-buffer, holes inpainted likewise; exact
+  # for translations too).
   c.variants = ml_collections.ConfigDict()
   v = c.variants
   v.flashdreamer = method("pipeline")
@@ -74,6 +75,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
 
   c.eval = ml_collections.ConfigDict()
   c.eval.angles = (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0)  # yaw; ground truth exists for these
+  # The path protocol instead (configs/eval_paths.py): "name=spec" camera paths of named
+  # moves (fd_jax.completion.paths), e.g. ("forward=forward:0.5:2",); () = the yaw angles.
+  c.eval.paths = ()
   c.eval.shard_index = 0  # This process evaluates scenes shard_index, +num_shards, ...
   c.eval.num_shards = 1
 

@@ -354,31 +354,30 @@ def test_the_consistency_pairs_recomputed_from_the_saved_images(tiny):
 
 
 def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
-  """On a pure rotation warp_depth_2d is the exact homography warp of the working image
-  where I0 saw the view (depth cancels); at 64x36 it scores below warp_homography, which
-  warps I0 at 120x68."""
+  """On a pure rotation warp_depth_2d is the homography warp of I0 at its own resolution
+  (120x68, the working 64x36 depth carried to it) where I0 saw the view (depth cancels):
+  level with warp_homography against the truth, far above R0's splat of the working copy."""
   recs = tiny["recs"]
   cfg = evaluation.apply_overrides(tiny["config"].pipeline, [])
-  with cfg.unlocked():
-    cfg.input.dataset, cfg.input.scene = str(tiny["data"]), "5"
-  view = inputs.load_input(cfg.input, [])
+  native = np.asarray(Image.open(tiny["data"] / "input" / "5_4.jpg"), np.float32) / 255.0
   cam = inputs.dataset_camera(cfg.input, 120, 68)
   got = {}
   for a in TINY_ANGLES:
     k = evaluation.angle_key(a)
     target = camera.rotate_yaw(cam, a)
-    reference, seen = reproject.warp_rotation(view.image, view.camera, target)
+    reference, seen = reproject.warp_rotation(native, cam, target)
     seen = ndimage.binary_erosion(seen, iterations=3)  # past the dilated hole
     assert seen.mean() > 0.3
     got[k] = float(metrics.psnr(_result(tiny, "warp_depth_2d", a), reference, seen))
-    # Measured 32.8-33.9 dB (a tent splat of the 2x upsampled image against a bicubic
-    # warp), R0's splat (warp_inpaint_2d) 28.6-29.6 dB.
-    assert got[k] > 31.0, (k, got)
-    assert got[k] > float(metrics.psnr(_result(tiny, "warp_inpaint_2d", a), reference,
-                                       seen)) + 2.0, k
-    # Against the truth: 0.03-0.44 dB below warp_homography.
+    splat = float(metrics.psnr(_result(tiny, "warp_inpaint_2d", a), reference, seen))
+    # Measured 28.7-30.9 dB (a tent splat, i.e. bilinear, against a bicubic warp of the
+    # same 120x68 image); R0's splat of the 64x36 copy 25.2-26.1 dB.
+    assert got[k] > 27.5, (k, got)
+    assert got[k] > splat + 2.5, k
+    # Against the truth: 0.45 dB below to 0.11 dB above warp_homography (the working copy
+    # warped instead: 0.03-0.44 dB below).
     assert (recs["warp_homography"]["angles"][k]["psnr"] - 0.6
             < recs["warp_depth_2d"]["angles"][k]["psnr"]
-            < recs["warp_homography"]["angles"][k]["psnr"]), k
+            < recs["warp_homography"]["angles"][k]["psnr"] + 0.6), k
   assert recs["warp_depth_2d"]["kind"] == "warp_depth_2d"
   assert recs["warp_depth_2d"]["label"] == "warp_depth_2d"

@@ -6,6 +6,10 @@
   root/input/image_prompt_mapping.json optional {"{s}_4.jpg": caption}
   root/depth/{s}_4.npy                 optional (an fd_jax extension): metric depth of
                                        the input view, camera z in metres
+  root/poses/{key}/{s}.jpg             optional (an fd_jax extension, the path protocol):
+                                       ground truth at a general pose, keyed by
+                                       `schedule.Pose.key` ("ypr+0+0+0_xyz+0+0+0.25");
+                                       the synthetic suite writes them on demand
 Yaw is about the camera's own y axis, positive toward +x, no translation.
 Replica intrinsics: fx = fy = 600, principal point (599.5, 339.5) in the convention
 with INTEGER pixel centres; fd_jax puts pixel centres at +0.5, so it is (600, 340) here.
@@ -24,8 +28,8 @@ from fd_jax.data import writers
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["SIZE", "INTRINSICS", "ANGLES", "scaled_intrinsics", "paths", "scenes",
-           "require_scenes", "suite_camera",
-           "write_synthetic_suite"]
+           "require_scenes", "suite_camera", "pose_truth_path", "camera_at",
+           "write_synthetic_suite", "write_pose_truth"]
 
 SIZE = (1200, 680)  # width, height
 INTRINSICS = (600.0, 600.0, 599.5 + 0.5, 339.5 + 0.5)  # fx, fy, cx, cy (+0.5 centres)
@@ -45,6 +49,11 @@ def paths(root: str, scene: str) -> dict:
   return {"input": os.path.join(root, "input", f"{scene}_4.jpg"), "gt": gt,
           "captions": os.path.join(root, "input", "image_prompt_mapping.json"),
           "depth": os.path.join(root, "depth", f"{scene}_4.npy")}
+
+
+def pose_truth_path(root: str, key: str, scene: str) -> str:
+  """root/poses/{key}/{scene}.jpg: the ground truth of `scene` at the pose keyed `key`."""
+  return os.path.join(root, "poses", key, f"{scene}.jpg")
 
 
 def require_scenes(root: str, what: str) -> list[str]:
@@ -123,3 +132,32 @@ def write_synthetic_suite(root: str, seeds, *, width: int = 1200, height: int = 
   os.makedirs(os.path.join(root, "input"), exist_ok=True)
   writers.save_json(captions_file, captions)
   return ids
+
+
+def camera_at(cam0, c2w):
+  """`cam0` moved to the pose `c2w` (float [4, 4], camera-to-cam0, OpenCV axes): the
+  world-to-camera viewmat inv(c2w) @ cam0.viewmat (as `schedule.Pose.camera`)."""
+  m = np.linalg.inv(np.asarray(c2w, np.float64))
+  viewmat = m @ np.asarray(cam0.viewmat, np.float64)
+  return dataclasses.replace(cam0, viewmat=viewmat.astype(np.float32))
+
+
+def write_pose_truth(root: str, scenes, poses: dict, *, width: int, height: int,
+                     supersample: int = 3) -> int:
+  """Renders the synthetic rooms `scenes` (ids = seeds) at `poses` ({key: camera-to-I0
+  [4, 4]}) into root/poses/{key}/{s}.jpg, the files that are missing; each camera is the
+  suite's input camera (`suite_camera`) moved by the pose, so the ray tracer gives the
+  exact view. Returns the number of files written."""
+  from fd_jax.data import synthetic  # pylint: disable=import-outside-toplevel
+  cam = suite_camera(width, height)
+  written = 0
+  for s in scenes:
+    todo = {k: m for k, m in poses.items() if not os.path.isfile(pose_truth_path(root, k, s))}
+    if not todo:
+      continue
+    room = synthetic.make_room(int(s))
+    for k, m in todo.items():
+      image = synthetic.render_view(room, camera_at(cam, m), supersample=supersample)[0]
+      _save_jpeg(pose_truth_path(root, k, s), image)
+      written += 1
+  return written

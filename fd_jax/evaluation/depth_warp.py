@@ -35,6 +35,12 @@ magnify past the tent's 2x and crack: `upsampled_source` first resizes the sourc
 integer factor that brings it to at least the target's size (image bilinear, depth
 nearest, so no depth is invented between surfaces; intrinsics `camera.resize`).
 
+The baseline is exact where it can be when it warps I0 at its own (the ground truth's)
+resolution rather than the pipeline's working copy: `resample_depth` carries the working
+depth to I0's native camera (same pose, other size and intrinsics; any crop is handled,
+pixels outside the working image get no surface) by this same z-buffered splat of the
+upsampled depth, so depth edges stay with the nearer surface and planes interpolate.
+
 A 2D method has no depth where it inpainted, yet that is where its views' consistency is in
 question. `fill_hole_depth` gives the hole a depth, biased to the background: each hole
 pixel takes the farthest of the nearest valid depths to its left, right, top and bottom
@@ -51,7 +57,8 @@ import numpy as np
 
 from fd_jax.splatting import camera as camera_lib
 
-__all__ = ["DepthWarp", "warp_depth_2d", "upsampled_source", "fill_hole_depth"]
+__all__ = ["DepthWarp", "warp_depth_2d", "upsampled_source", "resample_depth",
+           "fill_hole_depth"]
 
 
 class DepthWarp(NamedTuple):
@@ -149,6 +156,17 @@ def upsampled_source(image, depth, src_cam: camera_lib.Camera, dst_cam: camera_l
   return (cv2.resize(image, size, interpolation=cv2.INTER_LINEAR),
           cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST),
           camera_lib.resize(src_cam, w * k, h * k))
+
+
+def resample_depth(depth, src_cam: camera_lib.Camera, dst_cam: camera_lib.Camera, *,
+                   rel_tol: float) -> np.ndarray:
+  """`depth [h, w]` of `src_cam` seen from `dst_cam` (usually the same pose at another
+  size: the working depth at I0's native resolution): `upsampled_source`, then the
+  z-buffered splat of `warp_depth_2d`. float32 [H', W'], 0 where nothing landed."""
+  depth = np.asarray(depth, np.float32)
+  zeros = np.zeros(depth.shape + (3,), np.float32)
+  return warp_depth_2d(*upsampled_source(zeros, depth, src_cam, dst_cam), dst_cam,
+                       rel_tol=rel_tol).depth
 
 
 def _nearest_valid(depth: np.ndarray, valid: np.ndarray, reverse: bool) -> np.ndarray:

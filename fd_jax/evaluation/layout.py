@@ -1,6 +1,8 @@
 """Where an evaluation workdir keeps things (shared by the runner and the table):
   records/{method}/{scene}.json            per-scene metrics
   results/{method}/{angle}/{scene}.png     each method's render at each angle
+  results/{method}/{path}/{key}/{scene}.png  ... at each view of a path (the path
+                                           protocol; key = `schedule.Pose.key`)
   features/{extractor}/{method}/{scene}.npz  FID / CLIP features of those renders
 Angles are keyed '-30', '+10' (`angle_key`).
 """
@@ -9,7 +11,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["angle_key", "record_path", "result_path", "feature_path"]
+__all__ = ["angle_key", "record_path", "result_path", "view_result_path", "feature_path"]
 
 
 def angle_key(angle: float) -> str:
@@ -23,6 +25,10 @@ def record_path(workdir, method, scene):
 
 def result_path(workdir, method, angle, scene):
   return os.path.join(workdir, "results", method, angle_key(angle), f"{scene}.png")
+
+
+def view_result_path(workdir, method, path, key, scene):
+  return os.path.join(workdir, "results", method, path, key, f"{scene}.png")
 
 
 def feature_path(workdir, extractor, method, scene):

@@ -26,10 +26,11 @@ Method kinds (`Method.kind`):
                    directly (the pipeline's inpainter and prompt), angle by angle.
   warp_homography  I0 at its own resolution warped exactly by the rotation's homography,
                    the uncovered part (dilated by `mask.dilate_px`) inpainted likewise.
-  warp_depth_2d    I0 at the working resolution forward-warped through its depth (the
-                   depth R0 was placed on) with a z-buffer (`depth_warp.warp_depth_2d`,
-                   contributions within `reproject.rel_tol` blended; upsampled first when
-                   the view is larger), the hole dilated and inpainted likewise.
+  warp_depth_2d    I0 at its own resolution forward-warped through its depth (the
+                   depth R0 was placed on, carried to that resolution by
+                   `depth_warp.resample_depth`) with a z-buffer (`depth_warp.warp_depth_2d`,
+                   contributions within `reproject.rel_tol` blended), the hole dilated and
+                   inpainted likewise.
 The 2D kinds seed the inpainter per angle from `seed` (fold_in of the angle's index).
 The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
 `mask.alpha_threshold`), the same region for every method of a scene.
@@ -37,7 +38,9 @@ With consistency settings (`config.consistency.enabled`), each record also holds
 multi-view consistency of the method's views in ascending angle order
 (`fd_jax.evaluation.view_consistency`): the 3D kinds through their rendered depth, the 2D
 kinds through the exact homography (pure rotations) or I0's depth carried to the view.
-`fd_jax.evaluation.table` turns the records into the table.
+`fd_jax.evaluation.table` turns the records into the table. With `eval.paths` the views
+are the steps of camera paths instead (`fd_jax.evaluation.path_protocol`, its layout and
+records; `path_table`).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ import json
 import os
 import time
 import warnings
+from typing import NamedTuple
 
 import jax
 import ml_collections
@@ -61,7 +65,7 @@ from fd_jax.data import workdir as workdir_lib
 from fd_jax.data import writers
 from fd_jax.errors import UserError
 from fd_jax.progress import ProgressLog
-from fd_jax.evaluation import depth_warp, metrics
+from fd_jax.evaluation import depth_warp, metrics, path_protocol, path_table
 from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation import view_consistency
 from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
@@ -249,6 +253,18 @@ def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, in
   return size
 
 
+class _Made(NamedTuple):
+  """What a method's views start from (`SceneEvaluator._make`): the caption, R0, the
+  final scene (pipeline) or I0's view and the depth R0 was placed on (other kinds), and
+  the pipeline's `Completion`."""
+  caption: str
+  r0: object
+  final: object
+  view: object
+  depth0: object
+  done: object
+
+
 def _fmt_db(value) -> str:
   return "n/a" if value is None else f"{value:.2f}"
 
@@ -262,10 +278,11 @@ class SceneEvaluator:
   `view_consistency.ConsistencySettings` or None (then records hold no consistency).
   """
 
-  def __init__(self, root: str, workdir: str, angles, *, extractors=None, clip=None,
+  def __init__(self, root: str, workdir: str, angles, *, paths=(), extractors=None, clip=None,
                consistency=None, log=print):
     self.root, self.workdir = root, workdir
     self.angles = [float(a) for a in angles]
+    self.paths = list(paths)  # path_protocol.EvalPaths: the path protocol instead
     self.extractors = dict(extractors or {})
     self.clip = clip
     self.consistency = consistency
@@ -291,7 +308,7 @@ class SceneEvaluator:
 
   # -- methods ------------------------------------------------------------------------
 
-  def _scene_config(self, pipeline_config, method, scene):
+  def scene_config(self, pipeline_config, method, scene):
     cfg = apply_overrides(pipeline_config, method.overrides)
     with cfg.unlocked():
       cfg.input.dataset, cfg.input.scene = self.root, str(scene)
@@ -306,52 +323,63 @@ class SceneEvaluator:
     """(R0, I0's depth it was placed on)."""
     return stages.initial_scene(cfg, view, stages.make_predictor(cfg))
 
-  def run(self, pipeline_config, method: Method, scene: str, *, seed: int) -> dict:
-    """Evaluates one method on one scene (skipped when its record exists)."""
-    rec_path = record_path(self.workdir, method.name, scene)
-    if os.path.isfile(rec_path):
-      with open(rec_path, encoding="utf-8") as f:
-        return json.load(f)
-    t0 = time.perf_counter()
-    cfg = self._scene_config(pipeline_config, method, scene)
-    cams = self._cameras(cfg, scene)
+  def _renderer(self, cfg) -> Renderer:
     settings = (cfg.render.tile_size, cfg.render.eps2d, cfg.render.capacity_margin,
                 tuple(cfg.render.background))
     if settings not in self._renderers:
       self._renderers[settings] = Renderer(cfg)
-    renderer = self._renderers[settings]
+    return self._renderers[settings]
+
+  def _native(self, cfg, scene):
+    """(I0 at its own resolution [H, W, 3], its dataset camera)."""
+    native = readers.load_image(replica.paths(self.root, scene)["input"])
+    return native, inputs.dataset_camera(cfg.input, native.shape[1], native.shape[0])
+
+  def make(self, cfg, method: Method, run_dir: str, poses=None) -> _Made:
+    """What a method's views start from: the pipeline's run (visiting `poses`, or the
+    config's schedule when None) or, for the other kinds, I0, its caption and R0."""
     if method.kind == "pipeline":
-      run_dir = os.path.join(self.workdir, "runs", method.name, scene)
-      done = pipeline.complete(cfg, run_dir, renderer=renderer)
-      final, r0, caption = done.scene, done.initial_scene, done.caption
-    else:
-      view = inputs.load_input(cfg.input, [])
-      caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
-                                      cfg)(view.image, image_name=view.name)
-      r0, depth0 = self._initial(cfg, view)
-      final = None
+      done = pipeline.complete(cfg, run_dir, renderer=self._renderer(cfg), poses=poses)
+      return _Made(done.caption, done.initial_scene, done.scene, None, None, done)
+    view = inputs.load_input(cfg.input, [])
+    caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
+                                    cfg)(view.image, image_name=view.name)
+    r0, depth0 = self._initial(cfg, view)
+    return _Made(caption, r0, None, view, depth0, None)
+
+  def images(self, cfg, method: Method, scene: str, made: _Made, cams, rotation_cams,
+              key):
+    """(images [n, H, W, 3] as saved (8-bit values), R0's holes [n] of [H, W] bool, the
+    depths the consistency warps through (None: every pair a rotation of a 2D method))
+    of a method at `cams`; `rotation_cams`: their rotation-only cameras (about I0's
+    centre) that `warp_homography` warps to (the cameras themselves for pure rotations)."""
+    renderer = self._renderer(cfg)
     carried = None  # I0 forward-warped to each view (its image, depth and hole)
     if method.kind == "warp_depth_2d" or (self.consistency is not None
                                           and method.kind in _2D_KINDS
                                           and not _all_rotations(cams)):
-      src = depth_warp.upsampled_source(view.image, depth0, view.camera, cams[0])
-      carried = [depth_warp.warp_depth_2d(*src, cam, rel_tol=float(cfg.reproject.rel_tol))
+      # I0 at its own resolution (the views'), the working depth carried to it: the
+      # working copy would cost 1-2 dB on the seen region (docs/evaluation.md).
+      native, cam_native = self._native(cfg, scene)
+      rel_tol = float(cfg.reproject.rel_tol)
+      depth = depth_warp.resample_depth(made.depth0, made.view.camera, cam_native,
+                                        rel_tol=rel_tol)
+      carried = [depth_warp.warp_depth_2d(native, depth, cam_native, cam, rel_tol=rel_tol)
                  for cam in cams]
     inpainter = None
     if method.kind == "warp_homography":  # I0 at its own resolution, warped exactly
-      native = readers.load_image(replica.paths(self.root, scene)["input"])
-      cam_native = inputs.dataset_camera(cfg.input, native.shape[1], native.shape[0])
+      native, cam_native = self._native(cfg, scene)
     if method.kind in _2D_KINDS:
       inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend,
                                         cfg)
+    caption = made.caption
     images, holes, depths = [], [], []
-    key = jax.random.PRNGKey(int(seed))
     for i, cam in enumerate(cams):
-      out0 = renderer(r0, cam)
+      out0 = renderer(made.r0, cam)
       holes.append(~np.asarray(masking.coverage_mask(out0.alpha,
                                                      threshold=cfg.mask.alpha_threshold)))
       if method.kind == "pipeline":
-        out = renderer(final, cam)
+        out = renderer(made.final, cam)
         image = out.rgb
         depths.append(out.depth)  # expected depth / alpha
       elif method.kind == "r0_only":
@@ -364,7 +392,7 @@ class SceneEvaluator:
                          inpainter(carried[i].image, hole, prompt=caption, seed=s),
                          carried[i].image)
       elif method.kind == "warp_homography":
-        warped, seen = reproject.warp_rotation(native, cam_native, cam)
+        warped, seen = reproject.warp_rotation(native, cam_native, rotation_cams[i])
         hole = np.asarray(masking.dilate(~seen, pixels=int(cfg.mask.dilate_px)))
         s = stages.host_seed(jax.random.fold_in(key, i))
         image = np.where(hole[..., None], inpainter(warped, hole, prompt=caption, seed=s),
@@ -378,17 +406,35 @@ class SceneEvaluator:
     images = np.stack(images)
     # What is scored is what is saved: 8-bit images.
     images = np.round(images * 255.0).astype(np.float32) / 255.0
-    record = self._score(scene, images, holes, caption)
+    if method.kind in _2D_KINDS:  # I0's depth carried to the view, filled in its hole
+      depths = None if carried is None else [
+          depth_warp.fill_hole_depth(c.depth, c.hole) for c in carried]
+    return images, holes, depths
+
+  def run(self, pipeline_config, method: Method, scene: str, *, seed: int) -> dict:
+    """Evaluates one method on one scene (skipped when its record exists)."""
+    rec_path = record_path(self.workdir, method.name, scene)
+    if os.path.isfile(rec_path):
+      with open(rec_path, encoding="utf-8") as f:
+        return json.load(f)
+    if self.paths:
+      record = path_protocol.evaluate(self, pipeline_config, method, scene, seed=seed)
+      writers.save_json(rec_path, record)
+      self.log(f"  {method.name:>22} scene {scene}: {record['timing_s']:.1f}s, PSNR "
+               + path_protocol.summary(record, self.paths))
+      return record
+    t0 = time.perf_counter()
+    cfg = self.scene_config(pipeline_config, method, scene)
+    cams = self._cameras(cfg, scene)
+    made = self.make(cfg, method, os.path.join(self.workdir, "runs", method.name, scene))
+    images, holes, depths = self.images(cfg, method, scene, made, cams, cams,
+                                         jax.random.PRNGKey(int(seed)))
+    record = self._score(scene, images, holes, made.caption)
     if self.consistency is not None:
-      if method.kind in _2D_KINDS:  # I0's depth carried to the view, filled in its hole
-        depths = None if carried is None else [
-            depth_warp.fill_hole_depth(c.depth, c.hole) for c in carried]
       record["consistency"] = self._consistency(method.kind, images, cams, holes, depths)
-    record["caption"] = caption
-    record["kind"] = method.kind
-    record["label"] = method_label(method, cfg)
-    if final is not None:
-      record["pipeline_timing_s"] = done.metrics["timing_s"]
+    self.describe(record, method, cfg, made)
+    if made.done is not None:
+      record["pipeline_timing_s"] = made.done.metrics["timing_s"]
     for a, image in zip(self.angles, images):
       writers.save_png(result_path(self.workdir, method.name, a, scene), image)
     for name, extract in self.extractors.items():
@@ -401,34 +447,49 @@ class SceneEvaluator:
              + " ".join(_fmt_db(record["angles"][angle_key(a)]["psnr"]) for a in self.angles))
     return record
 
-  def _consistency(self, kind, images, cams, holes, depths) -> dict | None:
-    """`view_consistency.view_consistency` of the views in ascending angle order."""
-    order = sorted(range(len(self.angles)), key=lambda i: self.angles[i])
-    pick = lambda xs: None if xs is None else [xs[i] for i in order]
+  def describe(self, record: dict, method: Method, cfg, made: _Made) -> None:
+    """Adds the caption, the kind and the label to a record."""
+    record["caption"] = made.caption
+    record["kind"] = method.kind
+    record["label"] = method_label(method, cfg)
+
+  def consistency_of(self, kind, keys, images, cams, holes, depths) -> dict | None:
+    """`view_consistency.view_consistency` of views in path order (a 2D `kind` through
+    the exact homography where a pair shares a centre)."""
     return view_consistency.view_consistency(
-        [angle_key(self.angles[i]) for i in order], pick(list(images)), pick(cams),
-        pick(holes), depths=pick(depths), homography_for_rotations=kind in _2D_KINDS,
+        keys, images, cams, holes, depths=depths, homography_for_rotations=kind in _2D_KINDS,
         settings=self.consistency)
 
+  def _consistency(self, kind, images, cams, holes, depths) -> dict | None:
+    """`consistency_of` the views in ascending angle order."""
+    order = sorted(range(len(self.angles)), key=lambda i: self.angles[i])
+    pick = lambda xs: None if xs is None else [xs[i] for i in order]
+    return self.consistency_of(kind, [angle_key(self.angles[i]) for i in order],
+                               pick(list(images)), pick(cams), pick(holes), pick(depths))
+
   def _score(self, scene, images, holes, caption) -> dict:
-    truth = self.truth(scene)
+    return {"angles": self.scores(self.truth(scene), [angle_key(a) for a in self.angles],
+                                   images, holes, caption)}
+
+  def scores(self, truth, keys, images, holes, caption) -> dict:
+    """{key: {psnr, ssim, psnr_hole, hole_fraction, clip}} of `images` against `truth`
+    (both [n, H, W, 3]); psnr_hole over R0's `holes`."""
     clip = None
     if self.clip is not None:
       from fd_jax.evaluation import features  # pylint: disable=g-import-not-at-top
       text = self.clip.text([caption])
       clip = features.clip_score(self.clip(images), np.repeat(text, len(images), 0))
-    per_angle = {}
-    for i, a in enumerate(self.angles):
+    out = {}
+    for i, k in enumerate(keys):
       hole = holes[i]
-      entry = {
+      out[k] = {
           "psnr": float(metrics.psnr(images[i], truth[i])),
           "ssim": float(metrics.ssim(images[i], truth[i])),
           "psnr_hole": float(metrics.psnr(images[i], truth[i], hole)) if hole.any() else None,
           "hole_fraction": float(hole.mean()),
           "clip": None if clip is None else float(clip[i]),
       }
-      per_angle[angle_key(a)] = entry
-    return {"angles": per_angle}
+    return out
 
 
 def _all_rotations(cams) -> bool:
@@ -484,9 +545,10 @@ def dataset_root(config, workdir: str) -> str:
 def run(config, workdir: str) -> dict | None:
   """Evaluates `config.methods` on this shard's scenes; returns the table (one shard)
   or None (several shards: assemble them with experiments/merge_results.py)."""
-  angles = [float(a) for a in config.eval.angles]
+  paths = path_protocol.eval_paths(config.eval)  # empty: the yaw protocol
+  angles = [] if paths else [float(a) for a in config.eval.angles]
   bad = [a for a in angles if a not in replica.ANGLES]
-  if bad or not angles:
+  if not paths and (bad or not angles):
     raise UserError(f"eval.angles {tuple(config.eval.angles)} must be a non-empty subset of "
                     f"the ground-truth angles {replica.ANGLES}")
   methods = methods_from_config(config)
@@ -500,6 +562,8 @@ def run(config, workdir: str) -> dict | None:
   captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
   needs_captions = any(c.backend == "mapping" and not c.mapping_file for c in captioning)
   size = check_dataset(root, mine, angles, captions=needs_captions)
+  if paths:
+    path_protocol.prepare_truth(config.data, root, mine, paths)
   settings = view_consistency.settings_from_config(config.consistency, frame_size=size)
   log = ProgressLog(os.path.join(workdir, f"log.shard{index}-of-{num}.txt"))
 
@@ -510,10 +574,12 @@ def run(config, workdir: str) -> dict | None:
                    json.loads(config.to_json_best_effort()))
   # Every shard writes the same list: the merger checks that each scene has a record.
   writers.save_json(os.path.join(workdir, "scenes.json"), {"root": root, "scenes": scenes})
+  views = (f"paths {', '.join(f'{p.name}={p.spec}' for p in paths)}" if paths else
+           f"angles {', '.join(angle_key(a) for a in angles)}")
   log(f"evaluating {', '.join(m.name for m in methods)} on {len(mine)} of {len(scenes)} "
-      f"scene(s) of {root} (shard {index}/{num}); angles {', '.join(angle_key(a) for a in angles)}")
-  evaluator = SceneEvaluator(root, workdir, angles, extractors=extractors, clip=clip,
-                             consistency=settings, log=log)
+      f"scene(s) of {root} (shard {index}/{num}); {views}")
+  kw = dict(extractors=extractors, clip=clip, consistency=settings, log=log)
+  evaluator = SceneEvaluator(root, workdir, angles, paths=paths, **kw)
   for k, s in enumerate(mine, start=1):
     for m in methods:
       evaluator.run(config.pipeline, m, s, seed=int(config.seed))
@@ -524,6 +590,12 @@ def run(config, workdir: str) -> dict | None:
         f"merge_results.py --workdir {workdir} --config <the same config>")
     return None
   extractor = next(iter(extractors), None)
+  if paths:
+    table = path_table.assemble(workdir, [m.name for m in methods], paths,
+                                extractor=extractor)
+    path_table.write_table(workdir, table, extractor=extractor)
+    log(f"table: {os.path.join(workdir, 'table.md')}")
+    return table
   table = eval_table.assemble(workdir, [m.name for m in methods], angles, extractor=extractor)
   eval_table.write_table(workdir, table, extractor=extractor)
   log(f"table: {os.path.join(workdir, 'table.md')}")
