@@ -85,7 +85,8 @@ def eval_paths(eval_cfg) -> list[EvalPath]:
                       "path protocol has no ground truth for it; use translations and turns")
     poses = [schedule.Pose.from_matrix(m) for m in paths_lib.path_transforms(moves)]
     keys = [p.key for p in poses]
-    if len(set(keys)) != len(keys) or I0_KEY in keys:
+    if len(set(keys)) != len(keys) or any(np.allclose(p.matrix, np.eye(4), atol=1e-9)
+                                          for p in poses):
       raise UserError(f"{where}: a step repeats a pose (or returns to I0); give a path "
                       "whose steps differ")
     out.append(EvalPath(name, spec, tuple(poses)))
