@@ -48,3 +48,24 @@ def test_pair_geometry_matches_the_calibration():
   finite = np.isfinite(depth)
   assert finite.mean() > 0.85  # invalid disparities (inf) are a few percent
   assert np.all(depth[finite] > 1.0) and np.all(depth[finite] < 20.0)  # metres
+
+
+@pytest.fixture(scope="module")
+def completed():
+  pytest.importorskip("skimage", reason="needs scikit-image (the `test` extra)")
+  return _program().evaluate_completed(default.get_config(), scale=0.25)
+
+
+def test_the_completed_scene_at_the_right_camera(completed, result):
+  """The pipeline run from the left view to the right camera's pose: its completed scene
+  keeps R0's quality where R0 covers the real right view, and fills the rest; the depth
+  warp baseline is scored beside it on the full frame."""
+  got, images = completed
+  assert images["completed"].shape == images["warp_depth_2d"].shape == (125, 185, 3)
+  assert got["covered_fraction"] == pytest.approx(result[0]["covered_fraction"], abs=0.02)
+  assert got["pipeline_psnr_covered"] > got["r0_psnr_covered"] - 0.3
+  assert got["pipeline_psnr_seen"] > got["r0_psnr_seen"] - 0.3
+  assert got["pipeline_psnr"] > result[0]["psnr_unwarped"] + 6.0  # full frame, holes filled
+  assert 0.05 < got["warp_depth_2d_hole_fraction"] < 0.4
+  # Measured at 0.25x: 23.3 dB against 21.9 (covered 24.5 against R0 24.3).
+  assert got["pipeline_psnr"] > got["warp_depth_2d_psnr"] + 0.5

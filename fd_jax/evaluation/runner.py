@@ -254,9 +254,8 @@ def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, in
 
 
 class _Made(NamedTuple):
-  """What a method's views start from (`SceneEvaluator._make`): the caption, R0, the
-  final scene (pipeline) or I0's view and the depth R0 was placed on (other kinds), and
-  the pipeline's `Completion`."""
+  """What a method's views start from (`SceneEvaluator.make`): caption, R0, final scene
+  (pipeline) or I0's view and R0's depth (other kinds), the pipeline's `Completion`."""
   caption: str
   r0: object
   final: object
@@ -449,9 +448,7 @@ class SceneEvaluator:
 
   def describe(self, record: dict, method: Method, cfg, made: _Made) -> None:
     """Adds the caption, the kind and the label to a record."""
-    record["caption"] = made.caption
-    record["kind"] = method.kind
-    record["label"] = method_label(method, cfg)
+    record.update(caption=made.caption, kind=method.kind, label=method_label(method, cfg))
 
   def consistency_of(self, kind, keys, images, cams, holes, depths) -> dict | None:
     """`view_consistency.view_consistency` of views in path order (a 2D `kind` through
