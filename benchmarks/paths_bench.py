@@ -115,7 +115,7 @@ def motorcycle(scale: float) -> dict:
   config = default.get_config()
   splat, _ = module.evaluate(config, scale)
   completed, _ = module.evaluate_completed(config, scale)
-  return {**splat, **completed}
+  return {"splat": splat, **completed}
 
 
 def write_results(path: str, lines: list[str]) -> None:
@@ -171,12 +171,17 @@ def main():
            f"{PIPELINE} (the loop along each path, at the views' size), 2D = {BASELINE}.",
            "", *views, "", "Consistency (pairs of consecutive views; reprojection over the "
            "pixels both show and I0 did not, n/a without such pixels):", "", *cons, "",
-           f"Motorcycle pair at {moto['size'][0]}x{moto['size'][1]}: covered "
-           f"{moto['covered_fraction']:.1%}; on the covered pixels R0 (splatted left view) "
-           f"{moto['psnr']:.2f} dB, the completed scene {moto['pipeline_psnr_covered']:.2f} dB, "
-           f"{BASELINE} {moto['warp_depth_2d_psnr_covered']:.2f} dB; full frame: the completed "
-           f"scene {moto['pipeline_psnr']:.2f} dB (SSIM {moto['pipeline_ssim']:.3f}), "
-           f"{BASELINE} {moto['warp_depth_2d_psnr']:.2f} dB (SSIM "
+           f"Motorcycle pair at {moto['size'][0]}x{moto['size'][1]}. The splatted left view "
+           f"(`motorcycle_stereo.py`, invalid disparities left out): covered "
+           f"{moto['splat']['covered_fraction']:.1%}, {moto['splat']['psnr']:.2f} dB there. The "
+           f"pipeline (depth filled): on R0's covered pixels ({moto['r0_covered_fraction']:.1%}) "
+           f"R0 {moto['r0_psnr_covered']:.2f} dB, the completed scene "
+           f"{moto['pipeline_psnr_covered']:.2f} dB, {BASELINE} "
+           f"{moto['warp_depth_2d_psnr_covered']:.2f} dB; on the pixels the depth warp lands on "
+           f"({moto['seen_fraction']:.1%}) R0 {moto['r0_psnr_seen']:.2f}, completed "
+           f"{moto['pipeline_psnr_seen']:.2f}, {BASELINE} {moto['warp_depth_2d_psnr_seen']:.2f} dB;"
+           f" full frame: the completed scene {moto['pipeline_psnr']:.2f} dB (SSIM "
+           f"{moto['pipeline_ssim']:.3f}), {BASELINE} {moto['warp_depth_2d_psnr']:.2f} dB (SSIM "
            f"{moto['warp_depth_2d_ssim']:.3f}).", ""]
   targets = [
       ("PSNR above warp_depth_2d at every view", view_misses["psnr"]),

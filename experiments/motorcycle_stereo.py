@@ -131,7 +131,7 @@ def evaluate_completed(config, scale: float = 0.5):
   warped = np.clip(np.asarray(warped, np.float32), 0.0, 1.0)
   result = {
       "size": [left.shape[1], left.shape[0]],
-      "covered_fraction": float(covered.mean()),
+      "r0_covered_fraction": float(covered.mean()),  # R0 on the filled depth
       "r0_psnr_covered": float(metrics.psnr(np.asarray(r0.rgb), right, covered)),
       "pipeline_psnr_covered": float(metrics.psnr(completed, right, covered)),
       "pipeline_psnr": float(metrics.psnr(completed, right)),

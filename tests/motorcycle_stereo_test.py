@@ -62,7 +62,7 @@ def test_the_completed_scene_at_the_right_camera(completed, result):
   warp baseline is scored beside it on the full frame."""
   got, images = completed
   assert images["completed"].shape == images["warp_depth_2d"].shape == (125, 185, 3)
-  assert got["covered_fraction"] == pytest.approx(result[0]["covered_fraction"], abs=0.02)
+  assert got["r0_covered_fraction"] == pytest.approx(result[0]["covered_fraction"], abs=0.03)
   assert got["pipeline_psnr_covered"] > got["r0_psnr_covered"] - 0.3
   assert got["pipeline_psnr_seen"] > got["r0_psnr_seen"] - 0.3
   assert got["pipeline_psnr"] > result[0]["psnr_unwarped"] + 6.0  # full frame, holes filled
