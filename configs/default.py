@@ -182,6 +182,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # tile-aligned window of at most this many (a lifted frame's windows contain its
   # hole's centre): patch training, for full-resolution photographs. 0 = whole frames.
   c.optimise.crop_pixels = 100_000
+  # Render each drawn frame (or window) from the Gaussians that touch it only (the same
+  # loss and gradients, less work on large scenes; fd_jax.completion.optimise).
+  c.optimise.visible_only = True
   # Means, rotations and scales are optimised too when I0's depth is a measurement (a
   # file, a dataset's or the room's truth, a model's): auto. When it is a plane (no depth,
   # pure rotations), the geometry is unobservable and fitting it only blurs R0: colours

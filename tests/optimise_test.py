@@ -521,3 +521,99 @@ def test_the_pipeline_checks_the_loss_and_optimizer_before_any_work():
     bad.optimise[field] = value
     with pytest.raises(UserError, match=match):
       pipeline.validate_config(bad)
+
+
+def _side_scene():
+  """`_scene()` with a third of its valid Gaussians moved off the image (to the side of
+  the camera), so that windows see a part of the scene only."""
+  scene = _scene(seed=3)
+  off = (np.arange(scene.capacity) % 3 == 0) & np.asarray(scene.valid)
+  means = np.asarray(scene.means).copy()
+  means[off, 0] += 3.0 * means[off, 2]
+  return dataclasses.replace(scene, means=jnp.asarray(means))
+
+
+def test_touching_holds_every_gaussian_that_draws_a_pixel(problem):
+  """A Gaussian that reaches alpha >= 1/255 at some pixel of the window (a float64
+  reference render of it alone) is `touching`; one that is not gets no gradient."""
+  scene, cam = _side_scene(), problem.cams[1]
+  hit = np.asarray(optimise.touching(*gs.activated(scene)[:4], cam.viewmat, cam.K, width=W,
+                                     height=H, tile_size=8, eps2d=0.3))
+  assert 0 < hit.sum() < N_VALID  # some, not all
+  means, quats, scales, opacities, sh = (np.asarray(a, np.float64) for a in gs.activated(scene))
+  for i in range(scene.capacity):
+    alone = ref.reference_rasterize(means[i:i + 1], quats[i:i + 1], scales[i:i + 1],
+                                    opacities[i:i + 1], sh[i:i + 1], np.asarray(cam.viewmat),
+                                    np.asarray(cam.K), width=W, height=H, sh_degree=0,
+                                    eps2d=0.3)["alpha"]
+    if alone.max() >= 1.0 / 255.0:
+      assert hit[i], i
+  assert not hit[~np.asarray(scene.valid)].any()  # invalid slots have opacity 0
+
+  def loss(sh):
+    m, q, s, o, _ = gs.activated(scene)
+    return jnp.sum(rasterizer.rasterize(m, q, s, o, sh, cam.viewmat, cam.K, width=W, height=H,
+                                        sh_degree=0, eps2d=0.3, tile_size=8).rgb)
+  grad = np.asarray(jax.grad(loss)(scene.sh))
+  assert not grad[~hit].any() and grad[hit].any()
+
+
+def test_touching_rows_gathers_in_index_order_and_counts_what_does_not_fit(problem):
+  scene, cam = _side_scene(), problem.cams[0]
+  arrays = gs.activated(scene)
+  hit = np.asarray(optimise.touching(*arrays[:4], cam.viewmat, cam.K, width=W, height=H,
+                                     tile_size=8, eps2d=0.3))
+  n = int(hit.sum())
+  rows, dropped = optimise.touching_rows(arrays, jnp.asarray(hit), size=n + 5)
+  assert int(dropped) == 0
+  for got, full in zip(rows, arrays):
+    assert got.shape == (n + 5,) + full.shape[1:]
+    np.testing.assert_array_equal(np.asarray(got[:n]), np.asarray(full)[hit])
+    assert np.isfinite(np.asarray(got)).all()
+  assert not np.asarray(rows[3][n:]).any()  # padding: opacity 0
+  _, dropped = optimise.touching_rows(arrays, jnp.asarray(hit), size=n - 3)
+  assert int(dropped) == 3
+
+
+FROZEN_GEOMETRY = (("means", 0.0), ("quats", 0.0), ("log_scales", 0.0),
+                   ("opacity_logits", 2e-2), ("sh", 5e-2))
+
+
+@pytest.mark.parametrize("lrs", [FROZEN_GEOMETRY, LRS], ids=["colours", "geometry"])
+@pytest.mark.parametrize("frames_per_iter", [1, 2, 0])
+def test_visible_only_step_equals_the_whole_scene_step(problem, frames_per_iter, lrs):
+  """Windows of a scene partly off screen: rendering each window from its touching
+  Gaussians gives the same losses, scenes and Adam states as the whole scene's render,
+  three steps in a row, with the geometry frozen (the pipeline's photographs) or
+  trained: bit for bit with one frame per step and the geometry frozen; else to float32
+  rounding (the frames' gradients, and the means' paths, are summed in another order)."""
+  scene = _side_scene()
+  means, quats, scales, opacities, _ = gs.activated(scene)
+  visible = max(rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
+                                         width=W, height=H, tile_size=8, eps2d=0.3,
+                                         window=(16, 16)).max_visible for c in problem.cams)
+  visible = min(visible, 64)  # below the scene's 112 slots, above any window's need
+  base = dataclasses.replace(_settings(problem, frames_per_iter), lrs=lrs, crop_width=16,
+                             crop_height=16, max_visible=visible)
+  t = problem.targets
+  frames = _frames(problem, [t[0], t[1], problem.noise[0]], [0, 1, 2], [1.0, 3.0, 0.5])
+  runs = []
+  for visible_only in (False, True):
+    settings = dataclasses.replace(base, visible_only=visible_only)
+    optimiser, step = optimise.make_optimise_step(settings, problem.cams[0].K)
+    s = _copy(scene)
+    state = optimiser.init(optimise.trainable(s))
+    for i in range(3):
+      s, state, aux = step(s, state, frames, jax.random.key(i))
+      assert int(aux["overflow"]) == 0
+    runs.append((s, state, float(aux["loss"])))
+  (whole, whole_state, whole_loss), (ours, ours_state, ours_loss) = runs
+  exact = frames_per_iter == 1 and lrs is FROZEN_GEOMETRY
+  for a, b in zip(jax.tree_util.tree_leaves((whole, whole_state)),
+                  jax.tree_util.tree_leaves((ours, ours_state))):
+    if exact:
+      np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+    else:
+      np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-7)
+  assert ours_loss == whole_loss if exact else ours_loss == pytest.approx(whole_loss, rel=1e-6)
+  assert not np.array_equal(np.asarray(ours.sh), np.asarray(scene.sh))

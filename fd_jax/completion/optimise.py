@@ -35,12 +35,14 @@ import optax
 from fd_jax import backends
 from fd_jax.completion import losses
 from fd_jax.errors import UserError
+from fd_jax.splatting import binning
 from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import projection
 from fd_jax.splatting import rasterizer
 
 __all__ = ["Frames", "OptimiseSettings", "OPTIMIZERS", "register_optimizer",
            "check_optimizer_name", "check_config", "make_optimiser", "make_optimise_step",
-           "trainable", "crop_size"]
+           "trainable", "crop_size", "touching", "touching_rows"]
 
 TRAINABLE = ("means", "quats", "log_scales", "opacity_logits", "sh")
 
@@ -91,6 +93,11 @@ class OptimiseSettings:
   crop_width: int = 0  # 0 = whole frames
   crop_height: int = 0
   max_visible: int = 0  # Gaussians that touch a rendered frame or window; 0 = all
+  # Render each frame from the Gaussians that touch it only (needs max_visible > 0).
+  visible_only: bool = False
+  # A step that drops intersections (overflow > 0) leaves scene and state unchanged, so
+  # the caller can plan a larger capacity and repeat it (`stages.fit`).
+  skip_overflow: bool = False
   # Names in losses.LOSSES / OPTIMIZERS and the D-SSIM weight (config.optimise's fields;
   # no defaults here, configs/default.py holds them).
   loss: str = dataclasses.field(kw_only=True)
@@ -132,6 +139,35 @@ def crop_size(width: int, height: int, max_pixels: int, tile_size: int) -> tuple
   return max(int(cw), tile_size), max(int(ch), tile_size)
 
 
+# Values of a gathered slot past the scene's end (`touching_rows`' padding): finite, with
+# opacity 0, so it renders nothing and gets zero gradients.
+_PAD = (0.0, 1.0, 1.0, 0.0, 0.0)  # means, quats, scales, opacities, colours / SH
+
+
+def touching(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
+             tile_size: int, eps2d: float) -> jax.Array:
+  """bool [N]: the Gaussians (activated arrays, as `rasterizer.rasterize` takes them)
+  the rasterizer would bin at this camera: those whose alpha >= 1/255 box meets a tile
+  of the width x height image. No gradient flows through it."""
+  sg = jax.lax.stop_gradient
+  proj = projection.project(sg(means), sg(quats), sg(scales), sg(opacities), viewmat, K,
+                            width=width, height=height, eps2d=eps2d)
+  return binning.tile_ranges(proj, width, height, tile_size)[2] > 0
+
+
+def touching_rows(arrays, hit, *, size: int):
+  """(the rows of `arrays` (means, quats, scales, opacities, colours, each [N, ...])
+  where `hit`, in index order, in `size` rows (the rest padding that renders nothing),
+  the number of hit rows that did not fit (int32)).
+
+  Differentiable: the gradient with respect to `arrays` of a loss on the rows is theirs
+  scattered back (zero elsewhere)."""
+  n = hit.shape[0]
+  (ids,) = jnp.nonzero(hit, size=size, fill_value=n)
+  rows = tuple(x.at[ids].get(mode="fill", fill_value=v) for x, v in zip(arrays, _PAD))
+  return rows, jnp.maximum(jnp.sum(hit, dtype=jnp.int32) - size, 0)
+
+
 def _crop_origins(key, focus, settings: OptimiseSettings):
   """Tile-aligned window origins [n, 2] int32, containing `focus` where it is >= 0."""
   ts = settings.tile_size
@@ -150,7 +186,8 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
   """Returns a jitted `step(scene, opt_state, frames, key) -> (scene, opt_state, aux)`.
 
   aux = {"loss": scalar, "overflow": max dropped intersections over rendered frames}.
-  The scene and optimiser state buffers are donated. The loss and the optimiser are
+  The scene and optimiser state buffers are donated. With `settings.skip_overflow` a
+  step whose overflow is > 0 returns them unchanged. The loss and the optimiser are
   those `settings` names; the step closes over them (one compiled program per settings).
   """
   optimiser = make_optimiser(settings.lrs, settings.optimizer)
@@ -161,16 +198,26 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
   width = settings.crop_width if cropped else settings.width
   height = settings.crop_height if cropped else settings.height
 
+  visible_only = bool(settings.visible_only and settings.max_visible)
+
   def render_frame(scene, viewmat, k):
     means, quats, scales, opacities, sh = gs.activated(scene)
+    dropped = jnp.int32(0)
+    if visible_only and settings.max_visible < scene.capacity:
+      # Gathered after the activation, so that the frames' gradients are summed before
+      # its backward, as with the whole scene (the same bits).
+      hit = touching(means, quats, scales, opacities, viewmat, k, width=width,
+                     height=height, tile_size=settings.tile_size, eps2d=settings.eps2d)
+      (means, quats, scales, opacities, sh), dropped = touching_rows(
+          (means, quats, scales, opacities, sh), hit, size=settings.max_visible)
     out = rasterizer.rasterize(means, quats, scales, opacities, sh, viewmat, k,
                                width=width, height=height,
                                sh_degree=scene.sh_degree, background=background,
                                tile_size=settings.tile_size, eps2d=settings.eps2d,
                                tile_capacity=settings.tile_capacity,
                                max_intersections=settings.max_intersections,
-                               max_visible=settings.max_visible)
-    return out.rgb, out.overflow
+                               max_visible=0 if visible_only else settings.max_visible)
+    return out.rgb, out.overflow + dropped
 
   def loss_fn(params, scene, frames, key):
     scene = dataclasses.replace(scene, **params)
@@ -209,8 +256,11 @@ def make_optimise_step(settings: OptimiseSettings, K: jax.Array):
     (loss, overflow), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         {k: params[k] for k in live}, scene, frames, key)
     grads = {k: grads[k] if k in grads else jnp.zeros_like(v) for k, v in params.items()}
-    updates, opt_state = optimiser.update(grads, opt_state, params)
-    params = optax.apply_updates(params, updates)
-    return dataclasses.replace(scene, **params), opt_state, {"loss": loss, "overflow": overflow}
+    updates, new_state = optimiser.update(grads, opt_state, params)
+    new_scene = dataclasses.replace(scene, **optax.apply_updates(params, updates))
+    if settings.skip_overflow:
+      new_scene, new_state = jax.lax.cond(overflow > 0, lambda: (scene, opt_state),
+                                          lambda: (new_scene, new_state))
+    return new_scene, new_state, {"loss": loss, "overflow": overflow}
 
   return optimiser, jax.jit(step, donate_argnums=(0, 1))

@@ -48,6 +48,11 @@ class Renderer:
       self._caps[key] = cap
     return cap
 
+  def planned(self, width: int, height: int, window=None) -> rasterizer.Capacity | None:
+    """The capacity `capacity` last planned for this image size (and window), or None:
+    what a caller renders with first, planning again only when it overflows."""
+    return self._caps.get((width, height, window))
+
   def render_kwargs(self, cap: rasterizer.Capacity) -> dict:
     """The static keyword arguments of `fd_jax.render` at capacity `cap`."""
     return dict(background=jnp.asarray(self.background, jnp.float32),
@@ -71,7 +76,7 @@ class Renderer:
     """Renders at this image size's current capacity; only when something overflows
     it (or there is none yet) is the capacity planned, grown and the view rendered
     again. Planning every call cost ~0.2 s at 1.6 M Gaussians, ~10 % of a render."""
-    cap = self._caps.get((cam.width, cam.height, None))
+    cap = self.planned(cam.width, cam.height)
     if cap is not None:
       out = self._render(scene, cam, cap)
       if int(out.overflow) == 0:

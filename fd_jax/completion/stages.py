@@ -173,22 +173,31 @@ def _observe(scene, cam, image0, depth0, cam0, *, render_kwargs, threshold, dila
   else:
     guide, ok = out.rgb, jnp.zeros_like(observed)
   guided = jnp.where(ok[..., None], guide, out.rgb)
-  return Observation(out.rgb, out.alpha, out.depth, observed, hole, guided, guide, ok)
+  return Observation(out.rgb, out.alpha, out.depth, observed, hole, guided, guide,
+                     ok), out.overflow
 
 
 def observe(config, renderer: Renderer, scene: gs.GaussianScene, cam: camera_lib.Camera,
             view, depth0) -> Observation:
   """Renders `scene` at `cam`, masks it and re-projects I0 (`view.image` on `depth0` at
-  `view.camera`) into what it saw. One jitted program per (size, capacity, settings)."""
-  cap = renderer.capacity(scene, [cam])
+  `view.camera`) into what it saw. One jitted program per (size, capacity, settings).
+  It renders at the size's last planned capacity and plans (and renders again) only when
+  that overflows, as `Renderer.__call__` does: planning projects the whole scene."""
   settings = dict(threshold=float(config.mask.alpha_threshold),
                   dilate_px=int(config.mask.dilate_px),
                   reproject_enabled=bool(config.reproject.enabled),
                   rel_tol=float(config.reproject.rel_tol))
-  key = (cam.width, cam.height, cap, tuple(sorted(settings.items())))
-  fn = renderer.compiled("observe", key, lambda: jax.jit(functools.partial(
-      _observe, render_kwargs=renderer.render_kwargs(cap), **settings)))
-  out = fn(scene, cam, jnp.asarray(view.image), jnp.asarray(depth0), view.camera)
+
+  def run(cap):
+    key = (cam.width, cam.height, cap, tuple(sorted(settings.items())))
+    fn = renderer.compiled("observe", key, lambda: jax.jit(functools.partial(
+        _observe, render_kwargs=renderer.render_kwargs(cap), **settings)))
+    return fn(scene, cam, jnp.asarray(view.image), jnp.asarray(depth0), view.camera)
+
+  cap = renderer.planned(cam.width, cam.height)
+  out, overflow = run(cap) if cap is not None else (None, 1)
+  if int(overflow):
+    out, _ = run(renderer.capacity(scene, [cam]))
   return Observation(*(np.asarray(x) for x in out))
 
 
@@ -296,15 +305,25 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
   crop = optimise.crop_size(c0.width, c0.height, int(o.crop_pixels), renderer.tile_size)
   # A window's capacities (from its frame's tile loads) are a fraction of the frame's:
   # the intersection list, and the depth sort over the Gaussians that touch it, shrink.
-  cap = renderer.capacity(state.scene, cams, window=crop if crop[0] else None)
-  settings = optimise.OptimiseSettings(
-      lrs=learning_rates(o, geometry),
-      width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
-      tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
-      frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
-      background=renderer.background,
-      crop_width=crop[0], crop_height=crop[1], max_visible=cap.max_visible,
-      loss=str(o.loss), optimizer=str(o.optimizer), ssim_weight=float(o.ssim_weight))
+  # The last planned capacity is used until a step overflows it (planning projects the
+  # whole scene at every frame): that step changes nothing, the capacity is planned
+  # again and the step repeated, so the result is the one a fresh plan would give.
+  window = crop if crop[0] else None
+
+  def step_for(cap):
+    settings = optimise.OptimiseSettings(
+        lrs=learning_rates(o, geometry),
+        width=c0.width, height=c0.height, tile_size=renderer.tile_size, eps2d=renderer.eps2d,
+        tile_capacity=cap.tile_capacity, max_intersections=cap.max_intersections,
+        frames_per_iter=int(o.frames_per_iter if frames_per_iter is None else frames_per_iter),
+        background=renderer.background,
+        crop_width=crop[0], crop_height=crop[1], max_visible=cap.max_visible,
+        visible_only=bool(o.visible_only), skip_overflow=True,
+        loss=str(o.loss), optimizer=str(o.optimizer), ssim_weight=float(o.ssim_weight))
+    return renderer.optimise_step(settings, c0.K)
+
+  cap = (renderer.planned(c0.width, c0.height, window)
+         or renderer.capacity(state.scene, cams, window=window))
   pad = n_slots - len(state.frames)
   first = state.frames[0]
   targets = np.stack([f.image for f in state.frames] + [first.image] * pad)
@@ -314,14 +333,23 @@ def fit(config, renderer: Renderer, state: RunState, *, iters: int, key: jax.Arr
                    + [(-1.0, -1.0)] * pad, np.float32)
   frames = optimise.Frames(jnp.asarray(targets), jnp.asarray(views), jnp.asarray(weights),
                            jnp.int32(newest), jnp.asarray(focus))
-  optimiser, step = renderer.optimise_step(settings, c0.K)
+  optimiser, step = step_for(cap)
   # The step donates its scene buffers; a copy keeps `state` valid for the caller.
   scene = jax.tree_util.tree_map(jnp.copy, state.scene)
   opt_state = optimiser.init(optimise.trainable(scene))
-  for it in range(iters):
+  it = 0
+  while it < iters:
     scene, opt_state, aux = step(scene, opt_state, frames, jax.random.fold_in(key, it))
-    if (it + 1) % int(o.log_every) == 0 or it + 1 == iters:
+    dropped = int(aux["overflow"])
+    if dropped:  # skipped: plan for the scene as it is now, repeat with the new capacity
+      grown = renderer.capacity(scene, cams, window=window)
+      if grown != cap:
+        cap = grown
+        optimiser, step = step_for(cap)
+        continue
+    if (it + 1) % int(o.log_every) == 0 or it + 1 == iters or dropped:
       log(f"    optimise {it + 1}/{iters}: {'L1' if o.loss == 'l1' else o.loss} "
           f"{float(aux['loss']):.4f}"
-          + (f"  (overflow {int(aux['overflow'])})" if int(aux["overflow"]) else ""))
+          + (f"  (overflow {dropped}: step skipped)" if dropped else ""))
+    it += 1
   return dataclasses.replace(state, scene=scene)
