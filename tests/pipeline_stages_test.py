@@ -2,6 +2,8 @@
 
 import dataclasses
 
+import jax
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -40,6 +42,28 @@ def test_align_recovers_scale_and_shift_despite_outliers(fit_shift):
                                         jnp.asarray(mask), fit_shift=fit_shift, iters=15)
   assert float(s_fit) == pytest.approx(s, rel=1e-3)
   assert float(b_fit) == pytest.approx(b, abs=1e-2)
+
+
+def test_masked_median_is_nanmedian_bit_for_bit():
+  """Odd and even counts, ties, NaNs, zeros, +inf, a single pixel; one shape
+  (40 x 50, the align test's) so it compiles once."""
+  rng = np.random.default_rng(4)
+  ours = jax.jit(align.masked_median)
+  theirs = jax.jit(lambda x, m: jnp.nanmedian(jnp.where(m, x, jnp.nan)))
+  for trial in range(12):
+    x = np.abs(rng.standard_normal((40, 50))).astype(np.float32) * 10.0 ** (trial - 6)
+    if trial % 3 == 0:
+      x = np.round(x, 1)  # ties, zeros
+    if trial % 4 == 1:
+      x[rng.uniform(size=x.shape) < 0.1] = np.nan
+      x[0, :3] = np.inf
+    mask = rng.uniform(size=x.shape) < rng.uniform(0.02, 1.0)
+    mask.flat[trial] ^= True  # odd and even counts
+    if trial == 10:
+      mask[:] = False
+      mask[3, 4] = True
+    a, b = np.asarray(ours(x, mask)), np.asarray(theirs(x, mask))
+    assert a.tobytes() == b.tobytes(), (trial, a, b)
 
 
 def test_align_with_too_few_pixels_is_identity():
