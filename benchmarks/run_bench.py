@@ -13,12 +13,14 @@ field of view, `input.max_side` raised to the size's longer side, turntable off 
 compiled programs (one `Renderer` passed to every run, as the evaluation passes one to
 all its scenes: its compiled functions and capacities carry over).
 
-Printed: metrics.json `timing_s` of each run (the stages of `fd_jax.completion.callbacks`),
+Printed: metrics.json `timing_s` of each run (wall seconds), the same stages' CPU
+seconds (user + system of the process, every thread: robust to a loaded machine) (the stages of `fd_jax.completion.callbacks`),
 finer timers (wrapped here around library functions; the library is not changed):
 `observe` (render + masks + re-projection at a pose), `telea` (the inpainter),
 `depth fill` (the rendered depth completed into the hole), `predict` / `place` (lift),
 `plan` (capacity planning on the host), `fit steps` (the jitted optimiser steps) and
 `fit setup` (the rest of `stages.fit`: stacking frames, the scene copy, Adam's init),
+each in wall and CPU seconds,
 `other renders` (`Renderer` calls outside observe: R0's coverage, outputs, metrics); the process's CPU
 seconds (user + system) per run; and the medians over the runs after the first.
 
@@ -61,6 +63,7 @@ class Timers:
 
   def __init__(self):
     self.seconds = dict.fromkeys(FINE, 0.0)
+    self.cpu = dict.fromkeys(FINE, 0.0)
     self.active = []
 
   def wrap(self, name, fn):
@@ -68,7 +71,7 @@ class Timers:
 
     @functools.wraps(fn)
     def timed(*args, **kwargs):
-      t = time.perf_counter()
+      t, cpu = time.perf_counter(), _cpu_seconds()
       self.active.append(name)
       try:
         out = fn(*args, **kwargs)
@@ -76,7 +79,8 @@ class Timers:
         return out
       finally:
         self.active.pop()
-        self.seconds[name] += time.perf_counter() - t
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t
+        self.cpu[name] = self.cpu.get(name, 0.0) + _cpu_seconds() - cpu
     return timed
 
 
@@ -111,15 +115,52 @@ def _instrument(timers: Timers):
   original_fit = stages.fit
 
   def fit(*args, **kwargs):
-    before = dict(timers.seconds)
-    t = time.perf_counter()
+    before, before_cpu = dict(timers.seconds), dict(timers.cpu)
+    t, cpu = time.perf_counter(), _cpu_seconds()
     out = timers.wrap("_fit", original_fit)(*args, **kwargs)
     inner = sum(timers.seconds[k] - before[k] for k in ("plan", "fit steps"))
     timers.seconds["fit setup"] += time.perf_counter() - t - inner
+    inner = sum(timers.cpu[k] - before_cpu[k] for k in ("plan", "fit steps"))
+    timers.cpu["fit setup"] += _cpu_seconds() - cpu - inner
     return out
 
-  timers.seconds["_fit"] = 0.0
   stages.fit = fit
+
+
+class StageCPU:
+  """A callback: CPU seconds per stage of `callbacks.STAGES`, as `callbacks.Timer` counts
+  wall seconds (from the event that starts a stage to the one that ends it), with the
+  `OutputWriter`'s own CPU time counted as `outputs` (wrapped by `install`)."""
+
+  def __init__(self):
+    from fd_jax.completion import callbacks  # pylint: disable=import-outside-toplevel
+    self.ends = callbacks.ENDS
+    self.cpu = dict.fromkeys(callbacks.STAGES, 0.0)
+    self.writer_cpu, self._mark, self._writer_mark = 0.0, _cpu_seconds(), 0.0
+
+  def install(self):
+    from fd_jax.completion import callbacks  # pylint: disable=import-outside-toplevel
+    original = callbacks.OutputWriter.__call__
+
+    def call(writer, event):
+      cpu = _cpu_seconds()
+      try:
+        return original(writer, event)
+      finally:
+        self.writer_cpu += _cpu_seconds() - cpu
+    callbacks.OutputWriter.__call__ = call
+
+  def __call__(self, event):
+    from fd_jax.completion import events  # pylint: disable=import-outside-toplevel
+    if isinstance(event, events.Message):  # from inside a stage (as callbacks.Timer)
+      return
+    now = _cpu_seconds()
+    writer = self.writer_cpu - self._writer_mark
+    name = self.ends.get(type(event))
+    if name:
+      self.cpu[name] += now - self._mark - writer
+    self.cpu["outputs"] += writer
+    self._mark, self._writer_mark = now, self.writer_cpu
 
 
 def _cpu_seconds() -> float:
@@ -152,6 +193,8 @@ def measure(args, width: int, height: int) -> list[dict]:
   allocator.reuse_freed_memory()
   timers = Timers()
   _instrument(timers)
+  stage_cpu = StageCPU()
+  stage_cpu.install()
   runs, renderer = [], None
   with tempfile.TemporaryDirectory() as tmp:
     path = os.path.join(tmp, f"{args.photo}.png")
@@ -160,14 +203,18 @@ def measure(args, width: int, height: int) -> list[dict]:
     for r in range(args.runs):
       c = _config(args, path, width, height)
       for k in timers.seconds:
-        timers.seconds[k] = 0.0
+        timers.seconds[k] = timers.cpu[k] = 0.0
+      stage_cpu.__init__()
       cpu, t = _cpu_seconds(), time.perf_counter()
       renderer = renderer or pipeline.Renderer(c)
-      done = pipeline.complete(c, os.path.join(tmp, f"run{r}"), renderer=renderer)
+      done = pipeline.complete(c, os.path.join(tmp, f"run{r}"), renderer=renderer,
+                               callbacks=[stage_cpu])
       wall = time.perf_counter() - t
       runs.append({"wall": wall, "cpu": _cpu_seconds() - cpu,
                    "timing": dict(done.metrics["timing_s"]),
                    "fine": {k: timers.seconds[k] for k in FINE},
+                   "fine_cpu": {k: timers.cpu[k] for k in FINE},
+                   "stage_cpu": dict(stage_cpu.cpu),
                    "gaussians": int(done.scene.valid.sum()),
                    "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
       print(f"# run {r + 1}/{args.runs}: {wall:.1f} s wall, {runs[-1]['cpu']:.1f} s CPU, "
@@ -199,13 +246,16 @@ def profile_table(runs: list[dict]) -> list[str]:
                   row("timing_s total", lambda r: r["timing"]["total"])]
   lines += [row(f"stage: {k}", lambda r, k=k: r["timing"][k]) for k in stages_]
   lines += [row(f"  within: {k}", lambda r, k=k: r["fine"][k]) for k in FINE]
+  lines += [row(f"CPU s, stage: {k}", lambda r, k=k: r["stage_cpu"][k]) for k in stages_]
+  lines += [row(f"CPU s, within: {k}", lambda r, k=k: r["fine_cpu"][k]) for k in FINE]
   return lines
 
 
 def scaling(args) -> list[str]:
-  table = ["| size | megapixels | Gaussians | first run s | later run s | later CPU s | "
-           "peak RSS MB | later s per MP | render / inpaint / optimise / outputs s |",
-           "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+  table = ["| size | megapixels | Gaussians | first run s | later run s | first CPU s | "
+           "later CPU s | peak RSS MB | later CPU s per MP | later render / inpaint / "
+           "optimise / outputs CPU s |",
+           "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
   for size in args.scaling.split(","):
     w, h = (int(v) for v in size.lower().split("x"))
     cmd = [sys.executable, os.path.abspath(__file__), "--size", size, "--runs",
@@ -222,11 +272,11 @@ def scaling(args) -> list[str]:
     later = runs[1:] or runs
     wall = _median([r["timing"]["total"] for r in later])
     cpu = _median([r["cpu"] for r in later])
-    t = last["timing"]
+    t = last["stage_cpu"]
     table.append(
         f"| {size} | {w * h / 1e6:.2f} | {last['gaussians']:,} | "
-        f"{runs[0]['timing']['total']:.1f} | {wall:.1f} | {cpu:.1f} | "
-        f"{max(r['rss_mb'] for r in runs):,.0f} | {wall / (w * h / 1e6):.1f} | "
+        f"{runs[0]['timing']['total']:.1f} | {wall:.1f} | {runs[0]['cpu']:.1f} | {cpu:.1f} | "
+        f"{max(r['rss_mb'] for r in runs):,.0f} | {cpu / (w * h / 1e6):.1f} | "
         f"{t['render']:.1f} / {t['inpaint']:.1f} / {t['optimise']:.1f} / {t['outputs']:.1f} |")
     print(table[-1], flush=True)
   return table
