@@ -174,3 +174,40 @@ def test_renderer_plans_only_when_a_render_overflows(monkeypatch):
   expected = rasterizer.render(scene, cam, **renderer.render_kwargs(
       renderer.capacity(scene, [cam])))
   np.testing.assert_allclose(full.rgb, np.asarray(expected.rgb), atol=1e-6)  # eager vs jit
+
+
+def test_observe_and_fit_plan_only_when_a_render_overflows(monkeypatch):
+  """observe reuses the last planned capacity and plans again when the scene outgrows
+  it; a fit step that overflows is repeated after planning, so the fit equals one
+  planned for the grown scene from the start."""
+  c = _config()
+  view = inputs.load_input(c.input, [])
+  scene, depth0 = stages.initial_scene(c, view, stages.make_predictor(c))
+  small = dataclasses.replace(scene, valid=np.asarray(scene.valid)
+                              & (np.arange(scene.capacity) < scene.capacity // 8))
+  planned = []
+  real = Renderer.capacity
+  monkeypatch.setattr(Renderer, "capacity",
+                      lambda self, *a, **k: planned.append(1) or real(self, *a, **k))
+  renderer, cam = Renderer(c), Pose.yaw(10.0).camera(view.camera)
+  stages.observe(c, renderer, small, cam, view, depth0)
+  stages.observe(c, renderer, small, view.camera, view, depth0)
+  assert len(planned) == 1  # the second reused the capacity
+  obs = stages.observe(c, renderer, scene, cam, view, depth0)  # overflows: planned again
+  assert len(planned) == 2
+  fresh = stages.observe(c, Renderer(c), scene, cam, view, depth0)
+  for a, b in zip(obs, fresh):
+    np.testing.assert_array_equal(a, b)
+
+  state = stages.start(c, view, small, capacity=scene.capacity)
+  key = jax.random.PRNGKey(3)
+  fit = lambda r, s: stages.fit(c, r, s, iters=2, key=key, n_slots=2, geometry=False)
+  renderer = Renderer(c)  # (observe's capacities hold the whole scene: a fresh one)
+  fit(renderer, state)  # plans the fit's capacity for the small scene
+  before = len(planned)
+  state = dataclasses.replace(state, scene=gs.compact(scene, capacity=state.scene.capacity))
+  lazy = fit(renderer, state)
+  assert len(planned) > before  # the first step overflowed: planned, repeated
+  eager = fit(Renderer(c), state)
+  for a, b in zip(jax.tree_util.tree_leaves(lazy.scene), jax.tree_util.tree_leaves(eager.scene)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
