@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 from PIL import Image
 
@@ -101,10 +100,9 @@ def test_folder_completes_each_photo_as_complete_scene_does_and_rerun_skips(tmp_
   # Each photograph's scene is what a single run of the pipeline on it makes.
   single = pipeline.run(_with_image(config.pipeline, str(photos / "room.jpg")),
                         str(tmp_path / "single"))
-  a, b = np.load(out / "room" / "scene.npz"), np.load(tmp_path / "single" / "scene.npz")
-  assert a.files == b.files and single["num_gaussians"] > 0
-  for k in a.files:
-    np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+  # scene.ply holds the scene in full (float32; the default run writes no scene.npz).
+  a, b = (out / "room" / "scene.ply").read_bytes(), (tmp_path / "single" / "scene.ply").read_bytes()
+  assert a == b and single["num_gaussians"] > 0
   # A rerun skips both (their runs finished) and leaves them untouched.
   stamp = os.stat(out / "room" / workdir_lib.RUN_MARKER).st_mtime_ns
   again = batch.run(config, str(photos), str(out), log=lines.append)

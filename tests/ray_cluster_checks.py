@@ -22,7 +22,6 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 import pytest
 
 if os.environ.get("FD_JAX_RAY_NETNS") != "1":
@@ -232,6 +231,5 @@ def test_complete_folder_on_ray_completes_three_photographs(cluster, tmp_path):
   with cfg.unlocked():
     cfg.input.image = str(photos / "b.png")
   pipeline.run(cfg, str(tmp_path / "single"))
-  a, b = np.load(out / "b" / "scene.npz"), np.load(tmp_path / "single" / "scene.npz")
-  for k in a.files:
-    np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+  # scene.ply holds the scene in full (float32; the default run writes no scene.npz).
+  assert (out / "b" / "scene.ply").read_bytes() == (tmp_path / "single" / "scene.ply").read_bytes()
