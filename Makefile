@@ -7,9 +7,10 @@ EXTRAS_STAMP := $(VENV)/.installed-extras
 WORKDIR ?= runs/demo
 # The suite runs in TEST_WORKERS pytest-xdist processes (whole files per worker, so module
 # fixtures run once); TEST_WORKERS=0 runs it in this process. --durations keeps the cost
-# of the slowest tests in sight.
+# of the slowest tests in sight. --no-loadscope-reorder keeps the files in the order
+# tests/conftest.py gives them (heaviest first) instead of by their number of tests.
 TEST_WORKERS ?= 2
-PYTEST_ARGS = -q --durations=20 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+PYTEST_ARGS = -q --durations=20 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 
 .PHONY: setup setup-extras test test-fast test-floor demo bench clean
 

@@ -48,13 +48,15 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
 
-# The files that cost most CPU (docs/results.md, "Test suite time"), run first in this
-# order; the rest follow in their usual order. A file missing here only runs later.
+# The files that cost most CPU in a cold run (docs/results.md, "Test suite time"), run
+# first in this order (make test passes --no-loadscope-reorder, so xdist keeps it); the rest follow in their usual order. A file missing here only runs later.
 _HEAVY_FIRST = (
-    "native_kernels_test.py", "rasterizer_test.py", "flash3d_test.py", "evaluate_test.py",
-    "cli_errors_test.py", "complete_scene_test.py", "fidelity_test.py", "executor_test.py",
-    "batch_test.py", "optimise_test.py", "stages_test.py", "docs_snippets_test.py",
-    "pipeline_stages_test.py", "events_test.py", "viewer_test.py", "diffusion_inpaint_test.py",
+    "native_kernels_test.py", "rasterizer_test.py", "optimise_test.py", "fidelity_test.py",
+    "flash3d_test.py", "motorcycle_stereo_test.py", "executor_test.py", "stages_test.py",
+    "evaluation_test.py", "complete_scene_test.py", "pipeline_stages_test.py",
+    "evaluate_test.py", "cli_errors_test.py", "docs_snippets_test.py", "losses_test.py",
+    "binning_test.py", "outputs_test.py", "compositing_test.py", "events_test.py",
+    "batch_test.py", "viewer_test.py", "diffusion_inpaint_test.py",
 )
 if os.environ.get("PYTEST_XDIST_WORKER"):
   os.environ.setdefault("FD_JAX_NATIVE_THREADS", "1")
