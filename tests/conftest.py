@@ -49,7 +49,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
 
 # The files that cost most CPU in a cold run (docs/results.md, "Test suite time"), run
-# first in this order (make test passes --no-loadscope-reorder, so xdist keeps it); the rest follow in their usual order. A file missing here only runs later.
+# first in this order (make test passes --no-loadscope-reorder, so xdist keeps it); the
+# rest follow in their usual order. A file missing here only runs later.
 _HEAVY_FIRST = (
     "native_kernels_test.py", "rasterizer_test.py", "optimise_test.py", "fidelity_test.py",
     "flash3d_test.py", "motorcycle_stereo_test.py", "executor_test.py", "stages_test.py",
