@@ -29,11 +29,9 @@ import argparse
 import ast
 import collections
 import contextlib
-import datetime
 import functools
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import threading
@@ -42,6 +40,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import results_block  # pylint: disable=wrong-import-position
 
 import fidelity_bench  # pylint: disable=wrong-import-position
 from configs import default  # pylint: disable=wrong-import-position
@@ -137,20 +136,7 @@ def instrument() -> Timers:
 
 
 def write_results(path: str, lines: list[str]) -> None:
-  text = open(path, encoding="utf-8").read()
-  if BEGIN not in text or END not in text:
-    raise SystemExit(f"error: {path} has no {BEGIN} ... {END} block to write the tables into")
-  commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True).stdout.strip() or "unknown"
-  command = "python benchmarks/outputs_bench.py " + " ".join(sys.argv[1:])
-  stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-  block = "\n".join([BEGIN, f"Measured {stamp} at commit {commit} with `{command}`.", "",
-                     *lines, END])
-  head, rest = text.split(BEGIN, 1)
-  tmp = path + ".tmp"
-  with open(tmp, "w", encoding="utf-8") as f:
-    f.write(head + block + rest.split(END, 1)[1])
-  os.replace(tmp, path)
+  results_block.write(path, BEGIN, END, lines, program="outputs_bench.py")
 
 
 def main():

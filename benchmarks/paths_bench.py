@@ -26,14 +26,14 @@ default; a loaded 2-core machine needs about 10 min a room for the path protocol
 from __future__ import annotations
 
 import argparse
-import datetime
 import importlib.util
 import os
-import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import results_block  # pylint: disable=wrong-import-position
 
 # pylint: disable=wrong-import-position
 from configs import default, eval_paths, eval_synthetic
@@ -119,22 +119,7 @@ def motorcycle(scale: float) -> dict:
 
 
 def write_results(path: str, lines: list[str]) -> None:
-  """Replaces the block between BEGIN and END of `path` with `lines` and a provenance
-  line (date, commit, command)."""
-  text = open(path, encoding="utf-8").read()
-  if BEGIN not in text or END not in text:
-    raise SystemExit(f"error: {path} has no {BEGIN} ... {END} block to write the tables into")
-  commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True).stdout.strip() or "unknown"
-  command = "python benchmarks/paths_bench.py " + " ".join(sys.argv[1:])
-  stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-  block = "\n".join([BEGIN, f"Measured {stamp} at commit {commit} with `{command}`.", "",
-                     *lines, END])
-  head, rest = text.split(BEGIN, 1)
-  tmp = path + ".tmp"
-  with open(tmp, "w", encoding="utf-8") as f:
-    f.write(head + block + rest.split(END, 1)[1])
-  os.replace(tmp, path)
+  results_block.write(path, BEGIN, END, lines, program="paths_bench.py")
 
 
 def main():

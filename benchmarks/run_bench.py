@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import ast
 import contextlib
-import datetime
 import functools
 import json
 import os
@@ -51,6 +50,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import results_block  # pylint: disable=wrong-import-position
 
 BEGIN, END = "<!-- run_bench:begin -->", "<!-- run_bench:end -->"
 SCALING_BEGIN, SCALING_END = "<!-- run_bench_scaling:begin -->", "<!-- run_bench_scaling:end -->"
@@ -283,21 +283,7 @@ def scaling(args) -> list[str]:
 
 
 def write_results(path: str, begin: str, end: str, lines: list[str]) -> None:
-  text = open(path, encoding="utf-8").read()
-  if begin not in text or end not in text:
-    raise SystemExit(f"error: {path} has no {begin} ... {end} block to write the table into")
-  commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True).stdout.strip() or "unknown"
-  command = "python benchmarks/run_bench.py " + " ".join(sys.argv[1:])
-  stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-  load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-  block = "\n".join([begin, f"Measured {stamp} at commit {commit} (load average after: "
-                     f"{load}) with `{command}`.", "", *lines, end])
-  head, rest = text.split(begin, 1)
-  tmp = path + ".tmp"
-  with open(tmp, "w", encoding="utf-8") as f:
-    f.write(head + block + rest.split(end, 1)[1])
-  os.replace(tmp, path)
+  results_block.write(path, begin, end, lines, program="run_bench.py", load=True)
 
 
 def main():
