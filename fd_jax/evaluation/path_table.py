@@ -148,23 +148,12 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid",
         lines.append(f"| {row_name(m, labels)} | " + " | ".join(row) + " |")
     consistency = table.get(CONSISTENCY, {}).get(name)
     if consistency:
-      lines += ["", "Consistency along the path (I0's view `0` first, consecutive pairs): "
+      lines += eval_table.consistency_markdown(
+          consistency, labels,
+          intro="Consistency along the path (I0's view `0` first, consecutive pairs): "
                 "reprojection PSNR over the pixels both views show and I0 did not "
                 "(eroded), forward-backward DIS flow EPE (border cropped). Means over the "
-                "scenes."]
-      for key, title, unit, lower in CONSISTENCY_MEASURES:
-        columns, rows = consistency_rows(consistency, key)
-        best = best_per_column(rows, columns, lower=lower)
-        lines += ["", f"**consistency: {title}** ({unit}, {'lower' if lower else 'higher'} "
-                  "is better)", "", "| method | " + " | ".join(columns) + " |",
-                  "| --- |" + " ---: |" * len(columns)]
-        for m, row in rows.items():
-          cells = []
-          for c in columns:
-            v = row.get(c)
-            text = fmt(key, v)
-            cells.append(f"**{text}**" if v is not None and v == best.get(c) else text)
-          lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
+                "scenes.")
   return "\n".join(lines) + "\n"
 
 

@@ -42,7 +42,8 @@ from fd_jax.evaluation.records import (CONSISTENCY, CONSISTENCY_MEASURES, LOWER_
                                        load_records, method_labels, row_name)
 
 __all__ = ["METRICS", "CONSISTENCY", "load_records", "expected_scenes", "assemble",
-           "assemble_consistency", "write_table", "to_markdown", "plot"]
+           "assemble_consistency", "consistency_markdown", "write_table", "to_markdown",
+           "plot"]
 
 def _features(workdir, extractor, method, scenes):
   """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
@@ -138,11 +139,17 @@ def assemble_consistency(records: dict, scenes) -> dict:
   return out
 
 
-def _consistency_markdown(consistency: dict, labels) -> list[str]:
-  lines = ["", "Multi-view consistency (pairs of consecutive views in angle order): "
-           "reprojection PSNR of one view warped into the other over the pixels both show "
-           "and I0 did not (eroded), and the forward-backward DIS flow EPE (frame border "
-           "`consistency.border_px` cropped). Means over the scenes."]
+_CONSISTENCY_INTRO = ("Multi-view consistency (pairs of consecutive views in angle order): "
+                      "reprojection PSNR of one view warped into the other over the pixels "
+                      "both show and I0 did not (eroded), and the forward-backward DIS flow "
+                      "EPE (frame border `consistency.border_px` cropped). Means over the "
+                      "scenes.")
+
+
+def consistency_markdown(consistency: dict, labels, intro: str = _CONSISTENCY_INTRO) -> list[str]:
+  """Markdown lines of a `consistency` table section (one table per measure, the best per
+  pair in bold), after a paragraph `intro`."""
+  lines = ["", intro]
   for key, title, unit, lower in CONSISTENCY_MEASURES:
     columns, rows = consistency_rows(consistency, key)
     best = best_per_column(rows, columns, lower=lower)
@@ -198,7 +205,7 @@ def to_markdown(table: dict, *, extractor: str | None = "inception_fid",
         cells.append(f"**{s}**" if v is not None and len(methods) > 1 and v == best.get(a) else s)
       lines.append(f"| {row_name(m, labels)} | " + " | ".join(cells) + " |")
   if consistency:
-    lines += _consistency_markdown(consistency, labels)
+    lines += consistency_markdown(consistency, labels)
   return "\n".join(lines) + "\n"
 
 
