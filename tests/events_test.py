@@ -88,10 +88,10 @@ def test_timing_excludes_callbacks_and_keeps_its_keys(run):
   assert timing["caption"] < 0.5  # the recorder slept 1 s between input and caption
   assert timing["total"] == pytest.approx(sum(v for k, v in timing.items() if k != "total"),
                                           abs=0.06)
-  # Rounded to 10 ms: input, merge and outputs of this one-pose 64x36 run can round to 0
-  # (the outputs are written by the background writer); the jitted stages cannot.
+  # Rounded to 10 ms: with the compilation cache warm, most stages of this one-pose 64x36
+  # run take a few ms and may read 0; none is negative, and the run took time.
   assert all(v >= 0 for v in timing.values()), timing
-  assert all(timing[k] > 0 for k in ("predict", "render", "inpaint", "optimise")), timing
+  assert timing["total"] > 0, timing
 
 
 def test_a_raising_callback_stops_the_run_and_writes_nothing(tmp_path):
