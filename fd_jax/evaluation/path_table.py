@@ -25,7 +25,6 @@ import numpy as np
 
 from fd_jax.data import replica, writers
 from fd_jax.errors import UserError
-from fd_jax.evaluation import distribution_metrics as dm
 from fd_jax.evaluation import layout, path_protocol
 from fd_jax.evaluation import report
 from fd_jax.evaluation import table as eval_table
@@ -50,11 +49,6 @@ def _features(workdir, extractor, method, scenes, views):
         return None
       rows.append(z["features"][[have.index(v) for v in views]])
   return np.stack(rows)
-
-
-def _mean(values):
-  values = [v for v in values if v is not None and np.isfinite(v)]
-  return float(np.mean(values)) if values else None
 
 
 def assemble(workdir: str, methods, paths, *, extractor: str | None = "inception_fid",
@@ -93,14 +87,8 @@ def assemble(workdir: str, methods, paths, *, extractor: str | None = "inception
       cells = {}
       for i, k in enumerate(keys):
         rows = [recs[s]["paths"][p.name]["views"][k] for s in have]
-        cell = {n: _mean([r.get(n) for r in rows]) for n in ("psnr", "ssim", "psnr_hole")}
-        cell["clip"] = _mean([r.get("clip") for r in rows])
-        cell["fid"] = cell["kid"] = cell["kid_std"] = None
-        cell["n"] = len(rows)
-        if fake is not None and real is not None:
-          cell["fid"] = dm.frechet_distance_features(real[:, i], fake[:, i])
-          cell["kid"], cell["kid_std"] = dm.kid(real[:, i], fake[:, i])
-        cells[k] = cell
+        cells[k] = eval_table.view_cell(rows, None if fake is None or real is None else
+                                        (real[:, i], fake[:, i]))
       entry["methods"][m] = cells
     out["paths"][p.name] = entry
     per_path = {m: {s: {CONSISTENCY: r["paths"][p.name].get(CONSISTENCY)}

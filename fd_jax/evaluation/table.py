@@ -42,8 +42,8 @@ from fd_jax.evaluation.records import (CONSISTENCY, CONSISTENCY_MEASURES, LOWER_
                                        load_records, method_labels, row_name)
 
 __all__ = ["METRICS", "CONSISTENCY", "load_records", "expected_scenes", "assemble",
-           "assemble_consistency", "consistency_markdown", "write_table", "to_markdown",
-           "plot"]
+           "assemble_consistency", "consistency_markdown", "view_cell", "write_table",
+           "to_markdown", "plot"]
 
 def _features(workdir, extractor, method, scenes):
   """Features [scenes, angles, d] of a method (or '_gt'); None if a file is missing."""
@@ -70,6 +70,21 @@ def expected_scenes(workdir: str) -> list[str] | None:
   with open(path, encoding="utf-8") as f:
     return [str(s) for s in json.load(f)["scenes"]]
 
+
+
+def view_cell(rows: list[dict], features=None) -> dict:
+  """One view's table cell: the scenes' record entries `rows` averaged (psnr, ssim,
+  psnr_hole, clip), `n`, and FID / KID from `features` = (real [scenes, d], fake [scenes,
+  d]) or None."""
+  cell = {name: _mean([r.get(name) for r in rows]) for name in ("psnr", "ssim", "psnr_hole")}
+  cell["clip"] = _mean([r.get("clip") for r in rows])
+  cell["fid"] = cell["kid"] = cell["kid_std"] = None
+  cell["n"] = len(rows)
+  if features is not None:
+    real, fake = features
+    cell["fid"] = dm.frechet_distance_features(real, fake)
+    cell["kid"], cell["kid_std"] = dm.kid(real, fake)
+  return cell
 
 def assemble(workdir: str, methods, angles, *, extractor: str | None = "inception_fid",
              allow_partial: bool = False) -> dict:
@@ -103,14 +118,8 @@ def assemble(workdir: str, methods, angles, *, extractor: str | None = "inceptio
     for i, a in enumerate(angles):
       k = layout.angle_key(a)
       rows = [recs[s]["angles"][k] for s in scenes if k in recs[s]["angles"]]
-      cell = {name: _mean([r.get(name) for r in rows]) for name in ("psnr", "ssim", "psnr_hole")}
-      cell["clip"] = _mean([r.get("clip") for r in rows])
-      cell["fid"] = cell["kid"] = cell["kid_std"] = None
-      cell["n"] = len(rows)
-      if fake is not None and real is not None:
-        cell["fid"] = dm.frechet_distance_features(real[:, i], fake[:, i])
-        cell["kid"], cell["kid_std"] = dm.kid(real[:, i], fake[:, i])
-      table[m][k] = cell
+      table[m][k] = view_cell(rows, None if fake is None or real is None else
+                              (real[:, i], fake[:, i]))
   consistency = assemble_consistency(records, all_scenes)
   if consistency:
     table[CONSISTENCY] = consistency
