@@ -95,6 +95,17 @@ def misses(psnrs, name) -> list[str]:
   return out
 
 
+def apply_sets(config, items) -> None:
+  """`--set KEY=VALUE ...` config overrides: each value a Python literal, else a string."""
+  for item in items:
+    key, value = item.split("=", 1)
+    try:
+      value = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+      pass  # a plain string
+    config.update_from_flattened_dict({key: value})
+
+
 def write_results(path: str, lines: list[str]) -> None:
   results_block.write(path, BEGIN, END, lines, program="fidelity_bench.py")
 
@@ -143,13 +154,7 @@ def main():
       c.input.image, c.input.hfov_deg = path, 70.0
       c.input.max_side = args.max_side
       c.output.turntable = args.turntable
-      for item in args.set:
-        key, value = item.split("=", 1)
-        try:
-          value = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-          pass  # a plain string
-        c.update_from_flattened_dict({key: value})
+      apply_sets(c, args.set)
       t = time.perf_counter()
       if args.r0:
         poses = schedule.evaluation_poses(schedule.poses_from_config(c.schedule))

@@ -26,7 +26,6 @@ FILE (docs/results.md).
 from __future__ import annotations
 
 import argparse
-import ast
 import collections
 import contextlib
 import functools
@@ -160,13 +159,7 @@ def main():
     timers.cpu.clear()
     c = default.get_config()
     c.input.image, c.input.hfov_deg, c.input.max_side = path, 70.0, 0
-    for item in args.set:
-      key, value = item.split("=", 1)
-      try:
-        value = ast.literal_eval(value)
-      except (ValueError, SyntaxError):
-        pass
-      c.update_from_flattened_dict({key: value})
+    fidelity_bench.apply_sets(c, args.set)
     workdir = args.keep or os.path.join(tmp, "run")
     t, cpu = time.perf_counter(), time.process_time()
     done = pipeline.complete(c, workdir, overwrite=bool(args.keep))

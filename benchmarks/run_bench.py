@@ -35,7 +35,6 @@ between the `run_bench` markers of FILE (BENCHMARKS.md).
 from __future__ import annotations
 
 import argparse
-import ast
 import contextlib
 import functools
 import json
@@ -170,17 +169,12 @@ def _cpu_seconds() -> float:
 
 def _config(args, image_path, width, height):
   from configs import default  # pylint: disable=import-outside-toplevel
+  import fidelity_bench  # pylint: disable=import-outside-toplevel
   c = default.get_config()
   c.input.image, c.input.hfov_deg = image_path, 70.0
   c.input.max_side = max(width, height, int(c.input.max_side))
   c.output.turntable = bool(args.turntable)
-  for item in args.set:
-    key, value = item.split("=", 1)
-    try:
-      value = ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-      pass
-    c.update_from_flattened_dict({key: value})
+  fidelity_bench.apply_sets(c, args.set)
   return c
 
 
