@@ -45,10 +45,20 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS) -m 'not slow'
 
-# The declared dependency floors (.ci/floor.txt) in a venv of their own, fast tests, with
-# the rasterizer's XLA paths (the main suite runs the native kernels where they build; the
-# native-vs-XLA tests run both either way).
+# The declared dependency floors (.ci/floor.txt) in a venv of their own: the tests (slow
+# ones included) of the files that call each dependency's API, cheaply (a cold run of the whole suite at the
+# floors took over an hour on the 2-core machine, mostly compiling the XLA paths of the
+# rasterizer tests, which test-floor would only repeat): complete_scene_test runs the
+# programs end to end (absl flags, ml_collections overrides, optax, the native kernels
+# through jax.ffi, Pillow, plyfile); compositing_test the float64 gradient checks
+# (jax.enable_x64) on both rasterizer paths; reproject_test and consistency_test OpenCV's
+# warps and flow; path_video_test and writers_test imageio-ffmpeg; exif_test, inputs_test
+# and readers_test Pillow's EXIF; ply_test plyfile; the rest scipy, scikit-image, numpy.
+# A missing file fails the run (pytest: file not found).
 FLOOR := .venv-floor
+FLOOR_TESTS := complete_scene camera compositing consistency depth_warp distribution_metrics \
+  eval_table exif inputs metrics packaging path_video paths ply projection readers \
+  reproject schedule sh synthetic trajectory view_consistency workdir writers
 $(FLOOR)/.installed: .ci/floor.txt
 	$(PYTHON) -m venv $(FLOOR)
 	$(FLOOR)/bin/python -m pip install -r .ci/floor.txt
@@ -56,7 +66,7 @@ $(FLOOR)/.installed: .ci/floor.txt
 	touch $@
 
 test-floor: $(FLOOR)/.installed
-	FD_JAX_KERNELS=xla $(FLOOR)/bin/python -m pytest $(PYTEST_ARGS) -m 'not slow'
+	$(FLOOR)/bin/python -m pytest $(PYTEST_ARGS) $(patsubst %,tests/%_test.py,$(FLOOR_TESTS))
 
 demo: $(STAMP)
 	$(BIN)/python experiments/complete_scene.py --workdir $(WORKDIR)

@@ -15,7 +15,7 @@ import reference_rasterizer as ref
 from fd_jax.completion import losses
 from fd_jax.completion import optimise
 from fd_jax.errors import UserError
-from fd_jax.splatting import camera, rasterizer
+from fd_jax.splatting import camera, native, rasterizer
 from fd_jax.splatting import gaussians as gs
 
 W, H = 32, 24
@@ -585,8 +585,11 @@ def test_visible_only_step_equals_the_whole_scene_step(problem, frames_per_iter,
   """Windows of a scene partly off screen: rendering each window from its touching
   Gaussians gives the same losses, scenes and Adam states as the whole scene's render,
   three steps in a row, with the geometry frozen (the pipeline's photographs) or
-  trained: bit for bit with one frame per step and the geometry frozen; else to float32
-  rounding (the frames' gradients, and the means' paths, are summed in another order)."""
+  trained: bit for bit with one frame per step and the geometry frozen on the native
+  kernels (their backward sums each Gaussian's gradient in a fixed order); else to
+  float32 rounding (the frames' gradients, and the means' paths, are summed in another
+  order; the XLA paths' scatter-adds are ordered by the compiler: jax 0.8.0 differs from
+  the whole scene's step in the last bit of 13 of 336 values)."""
   scene = _side_scene()
   means, quats, scales, opacities, _ = gs.activated(scene)
   visible = max(rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
@@ -608,7 +611,8 @@ def test_visible_only_step_equals_the_whole_scene_step(problem, frames_per_iter,
       assert int(aux["overflow"]) == 0
     runs.append((s, state, float(aux["loss"])))
   (whole, whole_state, whole_loss), (ours, ours_state, ours_loss) = runs
-  exact = frames_per_iter == 1 and lrs is FROZEN_GEOMETRY
+  exact = (frames_per_iter == 1 and lrs is FROZEN_GEOMETRY
+           and native.describe()["path"] == "native")
   for a, b in zip(jax.tree_util.tree_leaves((whole, whole_state)),
                   jax.tree_util.tree_leaves((ours, ours_state))):
     if exact:
