@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import ClassVar, Protocol
 
 import jax
@@ -35,6 +36,7 @@ class GaussianPredictor(Protocol):
     ...
 
 
+@jax.jit
 def pixel_rays(camera: camera_lib.Camera) -> jax.Array:
   """Rays K^-1 [u + 0.5, v + 0.5, 1] of every pixel, [H, W, 3] with z = 1."""
   v, u = jnp.meshgrid(jnp.arange(camera.height, dtype=jnp.float32),
@@ -49,6 +51,7 @@ def unproject(depth: jax.Array, camera: camera_lib.Camera) -> jax.Array:
   return pixel_rays(camera) * depth[..., None]
 
 
+@jax.jit
 def _ray_quats(rays: jax.Array) -> jax.Array:
   """Quaternions [H*W, 4] rotating local +z onto each (unit) ray direction."""
   d = rays / jnp.linalg.norm(rays, axis=-1, keepdims=True)
@@ -94,23 +97,30 @@ class GeometricPredictor:
     if image.shape[:2] != (camera.height, camera.width) or depth.shape != image.shape[:2]:
       raise ValueError(f"image {image.shape} / depth {depth.shape} do not match the "
                        f"{camera.width}x{camera.height} camera")
-    rays = pixel_rays(camera)
-    quats = _ray_quats(rays)
-    focal = 0.5 * (camera.fx + camera.fy)
-    layers = [(depth, self.opacity, self.scale_factor)]
-    if self.second_layer:
-      layers.append((depth * (1.0 + self.second_layer_offset), self.second_layer_opacity,
-                     self.second_layer_scale_factor or self.scale_factor))
-    scenes = []
-    for layer_depth, opacity, scale_factor in layers:
-      means = (rays * layer_depth[..., None]).reshape(-1, 3)
-      # Distance along the ray grows like depth * |ray|; the footprint with it.
-      footprint = scale_factor * layer_depth.reshape(-1) / focal
-      footprint = footprint * jnp.linalg.norm(rays, axis=-1).reshape(-1)
-      scales = jnp.stack([footprint, footprint, self.thickness * footprint], -1)
-      n = means.shape[0]
-      scenes.append(gs.make_scene(
-          means=means, quats=quats, scales=scales, opacities=jnp.full((n,), opacity),
-          colors=image.reshape(-1, 3), sh_degree=self.sh_degree,
-          valid=jnp.isfinite(layer_depth.reshape(-1)) & (layer_depth.reshape(-1) > 0)))
-    return scenes[0] if len(scenes) == 1 else gs.concatenate(scenes)
+    return _geometric_scene(self, image, depth, camera)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _geometric_scene(p: GeometricPredictor, image, depth, camera) -> gs.GaussianScene:
+  """GeometricPredictor's scene, one compiled program per predictor and image size (an
+  eager call would compile each of its ops)."""
+  rays = pixel_rays(camera)
+  quats = _ray_quats(rays)
+  focal = 0.5 * (camera.fx + camera.fy)
+  layers = [(depth, p.opacity, p.scale_factor)]
+  if p.second_layer:
+    layers.append((depth * (1.0 + p.second_layer_offset), p.second_layer_opacity,
+                   p.second_layer_scale_factor or p.scale_factor))
+  scenes = []
+  for layer_depth, opacity, scale_factor in layers:
+    means = (rays * layer_depth[..., None]).reshape(-1, 3)
+    # Distance along the ray grows like depth * |ray|; the footprint with it.
+    footprint = scale_factor * layer_depth.reshape(-1) / focal
+    footprint = footprint * jnp.linalg.norm(rays, axis=-1).reshape(-1)
+    scales = jnp.stack([footprint, footprint, p.thickness * footprint], -1)
+    n = means.shape[0]
+    scenes.append(gs.make_scene(
+        means=means, quats=quats, scales=scales, opacities=jnp.full((n,), opacity),
+        colors=image.reshape(-1, 3), sh_degree=p.sh_degree,
+        valid=jnp.isfinite(layer_depth.reshape(-1)) & (layer_depth.reshape(-1) > 0)))
+  return scenes[0] if len(scenes) == 1 else gs.concatenate(scenes)

@@ -43,8 +43,10 @@ def tile_grid(width: int, height: int, tile_size: int):
   return -(-width // tile_size), -(-height // tile_size)
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
 def tile_ranges(proj: projection.Projected, width: int, height: int, tile_size: int):
-  """Inclusive tile index ranges [N] x 4 and tile counts [N] per Gaussian."""
+  """Inclusive tile index ranges [N] x 4 and tile counts [N] per Gaussian (jitted; the
+  sizes static)."""
   ntx, nty = tile_grid(width, height, tile_size)
   m2 = jax.lax.stop_gradient(proj.mean2d)
   # Pixel centres u + 0.5 inside [m - e, m + e]  <=>  u in [m - e - 0.5, m + e - 0.5].

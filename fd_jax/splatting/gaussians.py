@@ -220,8 +220,13 @@ def append_into_capacity(scene: GaussianScene, new: GaussianScene) -> GaussianSc
   return GaussianScene(*out, scene.sh_degree)
 
 
+@jax.jit
 def normalize_quats(quats: jax.Array) -> jax.Array:
-  """Unit quaternions; a zero quaternion becomes the identity (finite gradients)."""
+  """Unit quaternions; a zero quaternion becomes the identity (finite gradients).
+
+  Jitted, as the other small functions the eager paths call (projection, tile ranges,
+  the geometric predictor): one compiled program per shape instead of one per op.
+  """
   norm2 = jnp.sum(quats * quats, axis=-1, keepdims=True)
   safe = norm2 > 1e-24
   q = jnp.where(safe, quats, jnp.array([1.0, 0.0, 0.0, 0.0], quats.dtype))

@@ -22,6 +22,7 @@ Pure jnp functions, no jit; `fd_jax.splatting.rasterizer` composes them.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -44,9 +45,13 @@ class Projected(NamedTuple):
   visible: jax.Array  # [N] bool
 
 
+@functools.partial(jax.jit, static_argnames=("width", "height"))
 def project(means, quats, scales, opacities, viewmat, K, *, width: int, height: int,
             near: float = 0.01, far: float = 1e10, eps2d: float = 0.3) -> Projected:
-  """EWA projection of 3D Gaussians to screen-space conics (see module docstring)."""
+  """EWA projection of 3D Gaussians to screen-space conics (see module docstring).
+
+  Jitted (width and height static): an eager call compiles one program, not one per op.
+  """
   dtype = means.dtype
   # Written per component ([N] arrays, 3x3 algebra unrolled): XLA:CPU runs batches of
   # tiny matrix products far slower than the fused elementwise loops this becomes.

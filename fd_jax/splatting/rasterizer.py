@@ -107,6 +107,7 @@ def _concrete(x):
     return None
 
 
+@jax.jit
 def _rows_finite(x):
   """[N, k] -> [N] bool, every entry of the row finite. A min over int8: XLA:CPU reduces
   rows of bools (`all`) ~7x slower (19 vs 2.7 ms over [184320, 48])."""
