@@ -46,14 +46,15 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS) -m 'not slow'
 
 # The declared dependency floors (.ci/floor.txt) in a venv of their own: the tests (slow
-# ones included) of the files that call each dependency's API, cheaply (a cold run of the whole suite at the
-# floors took over an hour on the 2-core machine, mostly compiling the XLA paths of the
-# rasterizer tests, which test-floor would only repeat): complete_scene_test runs the
-# programs end to end (absl flags, ml_collections overrides, optax, the native kernels
-# through jax.ffi, Pillow, plyfile); compositing_test the float64 gradient checks
-# (jax.enable_x64) on both rasterizer paths; reproject_test and consistency_test OpenCV's
-# warps and flow; path_video_test and writers_test imageio-ffmpeg; exif_test, inputs_test
-# and readers_test Pillow's EXIF; ply_test plyfile; the rest scipy, scikit-image, numpy.
+# ones included) of the files that call each dependency's API, cheaply (a cold run of the
+# whole suite at the floors took over an hour on the 2-core machine, mostly compiling the
+# XLA paths of the rasterizer tests, which test-floor would only repeat):
+# complete_scene_test runs the programs end to end (absl flags, ml_collections overrides,
+# optax, the native kernels through jax.ffi, Pillow, plyfile); compositing_test the
+# float64 gradient checks (jax.enable_x64) on both rasterizer paths; reproject_test and
+# consistency_test OpenCV's warps and flow; path_video_test and writers_test
+# imageio-ffmpeg; exif_test, inputs_test and readers_test Pillow's EXIF; ply_test plyfile;
+# the rest scipy, scikit-image, numpy.
 # A missing file fails the run (pytest: file not found).
 FLOOR := .venv-floor
 FLOOR_TESTS := complete_scene camera compositing consistency depth_warp distribution_metrics \

@@ -612,7 +612,7 @@ def test_visible_only_step_equals_the_whole_scene_step(problem, frames_per_iter,
     runs.append((s, state, float(aux["loss"])))
   (whole, whole_state, whole_loss), (ours, ours_state, ours_loss) = runs
   exact = (frames_per_iter == 1 and lrs is FROZEN_GEOMETRY
-           and native.describe()["path"] == "native")
+           and native.backend() == "native")
   for a, b in zip(jax.tree_util.tree_leaves((whole, whole_state)),
                   jax.tree_util.tree_leaves((ours, ours_state))):
     if exact:

@@ -51,7 +51,6 @@ def unproject(depth: jax.Array, camera: camera_lib.Camera) -> jax.Array:
   return pixel_rays(camera) * depth[..., None]
 
 
-@jax.jit
 def _ray_quats(rays: jax.Array) -> jax.Array:
   """Quaternions [H*W, 4] rotating local +z onto each (unit) ray direction."""
   d = rays / jnp.linalg.norm(rays, axis=-1, keepdims=True)

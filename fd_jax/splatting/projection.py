@@ -17,7 +17,8 @@ at (u + 0.5, v + 0.5). Float32 or float64 throughout (the dtype of `means`).
     opacity (0 where culled), r g b, z); row N is an empty slot (opacity 0) that the
     tile lists of `fd_jax.splatting.binning` point to past their ends.
 
-Pure jnp functions, no jit; `fd_jax.splatting.rasterizer` composes them.
+Pure jnp functions (`project` jitted, so an eager call compiles one program);
+`fd_jax.splatting.rasterizer` composes them.
 """
 
 from __future__ import annotations
