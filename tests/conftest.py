@@ -17,6 +17,8 @@
   the native CPU kernels, or the XLA paths with the reason. Where a C++ compiler exists, or
   FD_JAX_KERNELS=native is set (CI does), a failed kernel build stops the session with
   the compiler's error instead of letting every rasterizer test silently run the XLA paths.
+* The files that mostly compile small programs (`_COMPILE_BOUND`) compile them with XLA's
+  expensive backend passes off; the rest keep JAX's default.
 * Each xdist worker runs the native kernels on one thread (FD_JAX_NATIVE_THREADS=1 unless
   set): two workers on two cores, not four threads fighting for them.
 """
@@ -62,6 +64,14 @@ _HEAVY_FIRST = (
 if os.environ.get("PYTEST_XDIST_WORKER"):
   os.environ.setdefault("FD_JAX_NATIVE_THREADS", "1")
 
+# Files whose cost is compiling many small programs, not running them: they compile with
+# XLA's backend optimisations off (`jax_disable_most_optimizations`: LLVM without its
+# expensive passes; the same HLO, so the same operations in the same order). Measured cold
+# (docs/results.md, "Test suite time"): these files' CPU -13 to -29 %, about 100 CPU s in
+# all; files that compute (the pipeline's runs, the photographs at native size) get slower
+# that way, so every other file, and the programs their tests start, keep the default.
+_COMPILE_BOUND = ("native_kernels_test.py", "rasterizer_test.py", "optimise_test.py")
+
 
 def _rasterizer_path() -> str:
   """One line naming the rasterizer path of this session; exits the session when the
@@ -80,6 +90,28 @@ def _rasterizer_path() -> str:
                 f"build: {info['reason']} (fix the build, or run with FD_JAX_KERNELS=xla "
                 "to test the XLA paths alone)", returncode=3)
   return native.summary(info)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _xla_optimisation_level(request):
+  """_COMPILE_BOUND files (and the programs their tests start) compile without XLA's
+  expensive backend passes."""
+  if os.path.basename(str(request.node.path)) not in _COMPILE_BOUND:
+    yield
+    return
+  import jax  # pylint: disable=import-outside-toplevel
+  name, env = "jax_disable_most_optimizations", "JAX_DISABLE_MOST_OPTIMIZATIONS"
+  before, before_env = bool(jax.config.read(name)), os.environ.get(env)
+  jax.config.update(name, True)
+  os.environ[env] = "1"
+  try:
+    yield
+  finally:
+    jax.config.update(name, before)
+    if before_env is None:
+      os.environ.pop(env, None)
+    else:
+      os.environ[env] = before_env
 
 
 def pytest_collection_modifyitems(session, config, items):  # pylint: disable=unused-argument
