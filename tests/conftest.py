@@ -9,8 +9,12 @@
   environment) reuse each other's compiled executables, and a later `make test` reuses
   this one's: the suite's CPU time is mostly XLA compiling the same programs. Entries are
   keyed by the lowered program, the compile options and the jax/jaxlib versions, so a
-  changed function compiles afresh, and clones of the repository share it; the folder is
-  capped (least recently used entries go) at 2 GB.
+  changed function compiles afresh, and clones of the repository share it. The folder is
+  kept under 2 GB by `prune_compile_cache` at the end of a session (oldest entries first),
+  not by JAX's own size limit: with JAX_COMPILATION_CACHE_MAX_SIZE set, every write
+  lists, stats and reads the access time of every entry under a lock shared by all
+  processes (0.24 s a write at 6,000 entries, measured), which made a cold suite's
+  thousands of writes cost minutes.
 * Test files run heaviest first (`_HEAVY_FIRST`), so the last file a worker takes is a
   short one and the two workers finish together.
 * The rasterizer's path is decided once, up front, and printed at the top of the output:
@@ -35,7 +39,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 _OWN_CACHE = "FD_JAX_TEST_OWNS_JAX_CACHE"
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+_OURS = "JAX_COMPILATION_CACHE_DIR" not in os.environ  # a folder the caller chose is theirs
+if _OURS:
   _cache = os.environ.get("FD_JAX_TEST_JAX_CACHE") or os.path.join(
       os.environ.get("FD_JAX_CACHE_DIR") or os.path.join(
           os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "fd_jax"),
@@ -46,9 +51,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
 # Every executable: a warm cache then skips nearly all compiling (measured on
 # native_kernels_test + rasterizer_test: 362 CPU s cold, 79 warm), and writing the small
-# ones costs little (18 MB for those two files).
+# ones costs little (18 MB for those two files). No JAX_COMPILATION_CACHE_MAX_SIZE (see
+# the module docstring): the session prunes the folder once, at its end.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
+CACHE_LIMIT_BYTES = 2 << 30
+USER_CACHE_LIMIT = "JAX_COMPILATION_CACHE_MAX_SIZE" in os.environ  # then JAX evicts as told
 
 # The files that cost most CPU in a cold run (docs/results.md, "Test suite time"), run
 # first in this order (make test passes --no-loadscope-reorder, so xdist keeps it); the
@@ -131,7 +138,36 @@ def pytest_sessionstart(session):
     reporter.write_line(line)
 
 
+def prune_compile_cache(path: str, limit_bytes: int = CACHE_LIMIT_BYTES) -> list[str]:
+  """Deletes the oldest files of the compilation cache folder `path` (by modification
+  time: JAX writes an entry once and never touches it again) until the rest hold at most
+  `limit_bytes`; returns the names deleted. A missing folder, or one already under the
+  limit, is left as it is. A file another session is reading stays readable (POSIX), and
+  an entry deleted under a running session is only compiled again."""
+  try:
+    entries = [e for e in os.scandir(path) if e.is_file(follow_symlinks=False)]
+  except FileNotFoundError:
+    return []
+  stats = sorted(((e.stat().st_mtime_ns, e.name, e.stat().st_size) for e in entries))
+  total = sum(size for _, _, size in stats)
+  deleted = []
+  for _, name, size in stats:
+    if total <= limit_bytes:
+      break
+    try:
+      os.remove(os.path.join(path, name))
+    except FileNotFoundError:
+      pass
+    total -= size
+    deleted.append(name)
+  return deleted
+
+
 def pytest_unconfigure(config):  # pylint: disable=unused-argument
+  if os.environ.get("PYTEST_XDIST_WORKER"):
+    return  # the controller cleans up once, after every worker has ended
   own = os.environ.get(_OWN_CACHE)
-  if own and not os.environ.get("PYTEST_XDIST_WORKER"):
+  if own:
     shutil.rmtree(own, ignore_errors=True)
+  elif _OURS:
+    prune_compile_cache(os.environ["JAX_COMPILATION_CACHE_DIR"])
