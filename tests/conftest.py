@@ -40,6 +40,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 _OWN_CACHE = "FD_JAX_TEST_OWNS_JAX_CACHE"
 _OURS = "JAX_COMPILATION_CACHE_DIR" not in os.environ  # a folder the caller chose is theirs
+USER_CACHE_LIMIT = "JAX_COMPILATION_CACHE_MAX_SIZE" in os.environ  # then JAX evicts as told
 if _OURS:
   _cache = os.environ.get("FD_JAX_TEST_JAX_CACHE") or os.path.join(
       os.environ.get("FD_JAX_CACHE_DIR") or os.path.join(
@@ -55,7 +56,6 @@ if _OURS:
 # the module docstring): the session prunes the folder once, at its end.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 CACHE_LIMIT_BYTES = 2 << 30
-USER_CACHE_LIMIT = "JAX_COMPILATION_CACHE_MAX_SIZE" in os.environ  # then JAX evicts as told
 
 # The files that cost most CPU in a cold run (docs/results.md, "Test suite time"), run
 # first in this order (make test passes --no-loadscope-reorder, so xdist keeps it); the
@@ -107,18 +107,15 @@ def _xla_optimisation_level(request):
     yield
     return
   import jax  # pylint: disable=import-outside-toplevel
-  name, env = "jax_disable_most_optimizations", "JAX_DISABLE_MOST_OPTIMIZATIONS"
-  before, before_env = bool(jax.config.read(name)), os.environ.get(env)
+  name = "jax_disable_most_optimizations"
+  before = bool(jax.config.read(name))
   jax.config.update(name, True)
-  os.environ[env] = "1"
   try:
-    yield
+    with pytest.MonkeyPatch.context() as mp:
+      mp.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+      yield
   finally:
     jax.config.update(name, before)
-    if before_env is None:
-      os.environ.pop(env, None)
-    else:
-      os.environ[env] = before_env
 
 
 def pytest_collection_modifyitems(session, config, items):  # pylint: disable=unused-argument
@@ -148,7 +145,7 @@ def prune_compile_cache(path: str, limit_bytes: int = CACHE_LIMIT_BYTES) -> list
     entries = [e for e in os.scandir(path) if e.is_file(follow_symlinks=False)]
   except FileNotFoundError:
     return []
-  stats = sorted(((e.stat().st_mtime_ns, e.name, e.stat().st_size) for e in entries))
+  stats = sorted((st.st_mtime_ns, e.name, st.st_size) for e in entries for st in [e.stat()])
   total = sum(size for _, _, size in stats)
   deleted = []
   for _, name, size in stats:
