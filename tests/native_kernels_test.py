@@ -316,8 +316,9 @@ def test_binning_kernel_checks_every_list_size():
 @pytest.fixture(scope="module")
 def fault_build(tmp_path_factory):
   """A test build of the kernels (-DFD_JAX_FAULT_INJECTION: FD_JAX_NATIVE_FAULT=<where>
-  throws there), compiled with the library's flags, -Wall -Wextra included; returns its
-  compiler warnings and its targets' name prefix."""
+  throws there; -DFD_JAX_SCALAR_LANE_SUMS: the backward's lane sums lane by lane, as
+  compilers without vector shuffles build them), compiled with the library's flags, -Wall
+  -Wextra included; returns its compiler warnings and its targets' name prefix."""
   import ctypes  # pylint: disable=import-outside-toplevel
   import logging  # pylint: disable=import-outside-toplevel
   records = []
@@ -328,7 +329,7 @@ def fault_build(tmp_path_factory):
   cache = os.environ.get("FD_JAX_CACHE_DIR")
   os.environ["FD_JAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("fault_cache"))
   try:
-    path = native.build(extra_flags=("-DFD_JAX_FAULT_INJECTION",))
+    path = native.build(extra_flags=("-DFD_JAX_FAULT_INJECTION", "-DFD_JAX_SCALAR_LANE_SUMS"))
   finally:
     log.removeHandler(handler)
     if cache is None:
@@ -371,6 +372,23 @@ def test_a_cpp_exception_in_a_kernel_is_a_python_error(monkeypatch, fault_build,
       run()
   monkeypatch.delenv("FD_JAX_NATIVE_FAULT")
   assert run().shape == (n, 3)  # the process and the kernel live on
+
+
+def test_the_shuffled_lane_sums_are_the_scalar_trees_bits(fault_build):
+  # The backward adds each slot's eight lanes as ((0 + 1) + (2 + 3)) + ((4 + 5) + (6 + 7)),
+  # with vector shuffles where the compiler has them (this build) and lane by lane where
+  # not (the test build): the same bits either way.
+  _, prefix = fault_build
+  table, idx, pix, loads = _tables(n_tiles=96, pixels=64, slots=48, seed=3)
+  outputs = native.forward(table, idx, pix, loads)
+  rng = np.random.default_rng(4)
+  cot = tuple(jnp.asarray(rng.normal(size=o.shape), jnp.float32) for o in outputs)
+  call = jax.ffi.ffi_call(prefix + "FdCompositeBackwardF32",
+                          jax.ShapeDtypeStruct(table.shape, table.dtype))
+  scalar = np.asarray(call(table, idx, pix, loads, *outputs, *cot, num_threads=np.int64(3)))
+  shuffled = np.asarray(native.backward(table, idx, pix, loads, outputs, cot))
+  assert np.count_nonzero(shuffled[:, :6]) > 1000  # geometry gradients, not only colours
+  np.testing.assert_array_equal(shuffled, scalar)
 
 
 def test_a_failing_backward_thread_is_a_python_error(monkeypatch, fault_build):

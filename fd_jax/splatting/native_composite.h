@@ -153,6 +153,46 @@ struct Sink {
   }
 };
 
+// The lane sums of a slot's ten gradient vectors, each ((l0 + l1) + (l2 + l3)) + ((l4 +
+// l5) + (l6 + l7)): a transposing tree of shuffles (14 shuffles and 7 adds give eight
+// sums, where lane-by-lane sums take 56 dependent scalar adds; 7-10 % of the backward's
+// time, benchmarks/threads_bench.py --backward-ab). Compilers without
+// __builtin_shufflevector (GCC < 12), and the test build (FD_JAX_SCALAR_LANE_SUMS, which
+// tests/native_kernels_test.py checks against this), add the same tree lane by lane: the
+// same bits.
+template <typename V, typename R>
+inline void LaneSums(const V (&a)[kAttrs], R* out) {
+  static_assert(kLanes == 8 && kAttrs == 10, "the tree below is written for 8 lanes, 10 sums");
+#if !defined(FD_JAX_SCALAR_LANE_SUMS) && \
+    (defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12))
+#define FD_PICK(x, y, ...) __builtin_shufflevector(x, y, __VA_ARGS__)
+  // Level 1: pairs of lanes, two vectors interleaved: [a(01), b(01), a(23), b(23), ...].
+  const auto pairs = [](V x, V y) {
+    return FD_PICK(x, y, 0, 8, 2, 10, 4, 12, 6, 14) + FD_PICK(x, y, 1, 9, 3, 11, 5, 13, 7, 15);
+  };
+  // Level 2: quads, four vectors: [a(0-3), b(0-3), c(0-3), d(0-3), a(4-7), ...].
+  const auto quads = [](V x, V y) {
+    return FD_PICK(x, y, 0, 1, 8, 9, 4, 5, 12, 13) + FD_PICK(x, y, 2, 3, 10, 11, 6, 7, 14, 15);
+  };
+  // Level 3: the two halves: [a, b, ..., h].
+  const auto halves = [](V x, V y) {
+    return FD_PICK(x, y, 0, 1, 2, 3, 8, 9, 10, 11) + FD_PICK(x, y, 4, 5, 6, 7, 12, 13, 14, 15);
+  };
+#undef FD_PICK
+  const V p89 = pairs(a[8], a[9]), q89 = quads(p89, p89);
+  const V first = halves(quads(pairs(a[0], a[1]), pairs(a[2], a[3])),
+                         quads(pairs(a[4], a[5]), pairs(a[6], a[7])));
+  const V last = halves(q89, q89);
+  for (int j = 0; j < 8; ++j) out[j] = first[j];
+  out[8] = last[0];
+  out[9] = last[1];
+#else
+  for (int j = 0; j < kAttrs; ++j)
+    out[j] = ((a[j][0] + a[j][1]) + (a[j][2] + a[j][3])) +
+             ((a[j][4] + a[j][5]) + (a[j][6] + a[j][7]));
+#endif
+}
+
 template <typename R>
 void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R* t_final,
                   const R* g_rgb, const R* g_z, const R* g_t, const Sink<R>& sink,
@@ -197,7 +237,7 @@ void BackwardTile(const Lists<R>& in, const R* acc_rgb, const R* acc_z, const R*
       s.done[c] |= m.stop;
     }
     R sums[kAttrs];
-    for (int j = 0; j < kAttrs; ++j) sums[j] = Sum(acc[j]);
+    LaneSums(acc, sums);
     sink.Add((a - in.table) / kAttrs, sums);
     if ((k & 3) == 3 && s.AllDone()) break;
   }

@@ -85,13 +85,6 @@ inline D8 ExpNeg(D8 x) {
   return y;
 }
 
-template <typename V>
-inline typename std::remove_reference<decltype(V{}[0])>::type Sum(V v) {
-  auto s = v[0];
-  for (int l = 1; l < kLanes; ++l) s += v[l];
-  return s;
-}
-
 #ifdef FD_JAX_FAULT_INJECTION
 // Test builds only (tests/native_kernels_test.py builds one with this macro defined):
 // FD_JAX_NATIVE_FAULT=<where> makes the kernel throw at that point.
