@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from configs import default, eval_replica20, eval_synthetic
 from fd_jax import backends
-from fd_jax.completion import reproject
+from fd_jax.completion import reproject, stages
 from fd_jax.data import inputs, replica
 from fd_jax.errors import UserError
 from fd_jax.evaluation import consistency, metrics, view_consistency
@@ -312,6 +312,13 @@ def test_baselines_on_a_tiny_scene(tiny):
   assert os.path.getmtime(evaluation.record_path(w, "r0_only", "5")) == mtime
 
 
+def test_methods_of_one_config_share_r0_and_its_renders(tiny):
+  # r0_only, warp_inpaint_2d, warp_homography and warp_depth_2d run one config: one
+  # prediction of R0, rendered once per view for their holes (`noisy` has its own config).
+  (renderer,) = tiny["evaluator"]._renderers.values()  # pylint: disable=protected-access
+  assert renderer.memo_hits == 3 * len(TINY_ANGLES)
+
+
 def test_records_carry_consistency_of_consecutive_views_in_angle_order(tiny):
   for name, rec in tiny["recs"].items():
     c = rec["consistency"]
@@ -408,3 +415,16 @@ def test_pipeline_runs_are_removed_unless_kept(tiny, tmp_path):
     r.pop("timing_s")
     r.pop("pipeline_timing_s")
   assert recs[False] == recs[True]
+  # The kinds after a pipeline run of the same config start from its R0 (predicted once
+  # a scene): the very scene, caption and depth a fresh prediction gives.
+  r0_method = evaluation.method_from_config("r0_only", eval_replica20.method("r0_only"))
+  cfg = ev.scene_config(p, r0_method, "5")
+  shared = ev.make(cfg, r0_method, "")
+  view = inputs.load_input(cfg.input, [])
+  fresh, depth0 = stages.initial_scene(cfg, view, stages.make_predictor(cfg))
+  for field in ("means", "quats", "log_scales", "opacity_logits", "sh", "valid"):
+    np.testing.assert_array_equal(getattr(shared.r0, field), getattr(fresh, field), field)
+  np.testing.assert_array_equal(shared.depth0, depth0)
+  np.testing.assert_array_equal(shared.view.image, view.image)
+  assert shared.caption == recs[True]["caption"]
+  assert ev.make(cfg, r0_method, "") is shared  # and the next kind of the config likewise

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from fd_jax.completion import callbacks as callbacks_lib
 from fd_jax.completion import capacity
 from fd_jax.completion import events as ev
@@ -44,13 +46,15 @@ __all__ = ["validate_config", "run", "complete", "Completion", "Hosts", "Rendere
 @dataclasses.dataclass(frozen=True)
 class Completion:
   """What `complete` returns: the metrics dict, the final scene (world = I0's camera
-  frame), the input-only scene R0 it started from, the input view and the caption t0."""
+  frame), the input-only scene R0 it started from, the input view, the caption t0 and
+  I0's depth [H, W] that R0 was placed on (`initial_scene`'s second value)."""
 
   metrics: dict
   scene: gs.GaussianScene
   initial_scene: gs.GaussianScene
   view: inputs.InputView
   caption: str
+  initial_depth: np.ndarray | None = None
 
 
 def run(config, workdir: str, *, overwrite: bool = False) -> dict:
@@ -93,9 +97,10 @@ def complete(config, workdir: str, *, hosts: Hosts | None = None, callbacks=(),
         callback(event)
 
     emit(ev.RunStarted(config, view, tuple(poses), tuple(eval_poses), hosts, given))
-    state, scene0, caption = _loop(config, view, hosts, poses, eval_poses, renderer, emit)
+    state, scene0, depth0, caption = _loop(config, view, hosts, poses, eval_poses, renderer,
+                                           emit)
     stage.commit()
-    return Completion(writer.metrics, state.scene, scene0, view, caption)
+    return Completion(writer.metrics, state.scene, scene0, view, caption, depth0)
   except BaseException:
     if writer is not None:
       writer.abort()  # its thread writes into the stage: stopped before the stage goes
@@ -148,4 +153,4 @@ def _loop(config, view, hosts: Hosts, poses, eval_poses, renderer, emit):
                 frames_per_iter=int(config.optimise.final_frames_per_iter))
     emit(ev.Fitted(0, state))
   emit(ev.Finished(state))
-  return state, scene0, prompt
+  return state, scene0, depth0, prompt

@@ -8,6 +8,8 @@ size they only grow, so repeated calls reuse the compiled code.
 
 from __future__ import annotations
 
+import weakref
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,9 +23,16 @@ __all__ = ["Renderer"]
 
 class Renderer:
   """`renderer(scene, camera)` -> the rasterizer output as numpy (rgb [H, W, 3], alpha
-  [H, W], depth [H, W] expected depth / alpha); see `fd_jax.splatting.rasterizer`."""
+  [H, W], depth [H, W] expected depth / alpha); see `fd_jax.splatting.rasterizer`.
 
-  def __init__(self, config):
+  `remember=True` (the evaluation's): a render of a scene object still alive at a camera
+  it was rendered at before is returned again instead of rendered (its arrays read-only),
+  so a pipeline's renders at the evaluation views (R0's coverage, the final views) serve
+  the scoring too. Entries go with their scene (weak references): only live scenes' renders
+  are held, and `forget()` drops them all.
+  """
+
+  def __init__(self, config, *, remember: bool = False):
     self.tile_size = int(config.render.tile_size)
     self.eps2d = float(config.render.eps2d)
     self.margin = float(config.render.capacity_margin)
@@ -31,6 +40,9 @@ class Renderer:
     self._jitted = {}
     self._steps = {}
     self._caps = {}  # (width, height, window) -> Capacity
+    # (id(scene), camera values) -> (weak reference to the scene, output); None: off.
+    self._memo = {} if remember else None
+    self.memo_hits = 0
 
   def capacity(self, scene, cameras, window=None) -> rasterizer.Capacity:
     """A capacity that holds `scene` at every camera of `cameras` (all of one size), or,
@@ -76,6 +88,27 @@ class Renderer:
     """Renders at this image size's current capacity; only when something overflows
     it (or there is none yet) is the capacity planned, grown and the view rendered
     again. Planning every call cost ~0.2 s at 1.6 M Gaussians, ~10 % of a render."""
+    if self._memo is None:
+      return self._planned_render(scene, cam)
+    for k in [k for k, (ref, _) in self._memo.items() if ref() is None]:
+      del self._memo[k]  # their scenes are gone
+    key = (id(scene), _camera_key(cam))
+    hit = self._memo.get(key)
+    if hit is not None and hit[0]() is scene:
+      self.memo_hits += 1
+      return hit[1]
+    out = self._planned_render(scene, cam)
+    for a in jax.tree_util.tree_leaves(out):
+      a.flags.writeable = False  # shared by every caller of this render
+    self._memo[key] = (weakref.ref(scene), out)
+    return out
+
+  def forget(self) -> None:
+    """Drops every remembered render (`remember=True`)."""
+    if self._memo is not None:
+      self._memo.clear()
+
+  def _planned_render(self, scene, cam):
     cap = self.planned(cam.width, cam.height)
     if cap is not None:
       out = self._render(scene, cam, cap)
@@ -87,3 +120,10 @@ class Renderer:
     fn = self.compiled("render", (cam.width, cam.height, cap), lambda: jax.jit(
         lambda s, c: rasterizer.render(s, c, **self.render_kwargs(cap))))
     return jax.tree_util.tree_map(np.asarray, fn(scene, cam))
+
+
+def _camera_key(cam) -> tuple:
+  """A camera's exact values (intrinsics, world-to-camera, size) as a hashable key."""
+  values = np.concatenate([np.ravel(np.asarray(x, np.float64))
+                           for x in (cam.fx, cam.fy, cam.cx, cam.cy, cam.viewmat)])
+  return (cam.width, cam.height, values.tobytes())

@@ -193,7 +193,10 @@ class SceneEvaluator:
     self.consistency = consistency
     self.log = log
     self._truth = {}
-    self._renderers = {}  # one per render settings: compiled functions are shared
+    # One per render settings: compiled functions are shared, and renders of a scene
+    # still alive at a camera it was rendered at are remembered (`Renderer`).
+    self._renderers = {}
+    self._made = None  # (config JSON, _Made) of the last non-pipeline method's start
 
   # -- ground truth ---------------------------------------------------------------------
 
@@ -232,7 +235,7 @@ class SceneEvaluator:
     settings = (cfg.render.tile_size, cfg.render.eps2d, cfg.render.capacity_margin,
                 tuple(cfg.render.background))
     if settings not in self._renderers:
-      self._renderers[settings] = Renderer(cfg)
+      self._renderers[settings] = Renderer(cfg, remember=True)
     return self._renderers[settings]
 
   def _native(self, cfg, scene):
@@ -242,15 +245,26 @@ class SceneEvaluator:
 
   def make(self, cfg, method: Method, run_dir: str, poses=None) -> _Made:
     """What a method's views start from: the pipeline's run (visiting `poses`, or the
-    config's schedule when None) or, for the other kinds, I0, its caption and R0."""
+    config's schedule when None) or, for the other kinds, I0, its caption and R0. The
+    methods of one config and scene share one start: the other kinds take the R0 (and
+    caption) of a pipeline run before them, or of the kind before them, so R0 is
+    predicted once a scene and its renders at the views (remembered by the renderer)
+    serve every method."""
+    key = cfg.to_json_best_effort(sort_keys=True)  # input.dataset and input.scene included
     if method.kind == "pipeline":
+      self._made = None  # the last scene's R0 (and its remembered renders) go first
       done = pipeline.complete(cfg, run_dir, renderer=self._renderer(cfg), poses=poses)
+      self._made = (key, _Made(done.caption, done.initial_scene, None, done.view,
+                               done.initial_depth, None))
       return _Made(done.caption, done.initial_scene, done.scene, None, None, done)
-    view = inputs.load_input(cfg.input, [])
-    caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
-                                    cfg)(view.image, image_name=view.name)
-    r0, depth0 = self._initial(cfg, view)
-    return _Made(caption, r0, None, view, depth0, None)
+    if self._made is None or self._made[0] != key:
+      self._made = None  # the last scene's R0 (and its remembered renders) go first
+      view = inputs.load_input(cfg.input, [])
+      caption = backends.make_backend(backends.CAPTIONERS, "caption", cfg.caption.backend,
+                                      cfg)(view.image, image_name=view.name)
+      r0, depth0 = self._initial(cfg, view)
+      self._made = (key, _Made(caption, r0, None, view, depth0, None))
+    return self._made[1]
 
   def images(self, cfg, method: Method, scene: str, made: _Made, cams, rotation_cams,
               key):
@@ -343,8 +357,9 @@ class SceneEvaluator:
     self.describe(record, method, cfg, made)
     if made.done is not None:
       record["pipeline_timing_s"] = made.done.metrics["timing_s"]
-    for a, image in zip(self.angles, images):
-      writers.save_png(result_path(self.workdir, method.name, a, scene), image)
+    for a, image in zip(self.angles, images):  # fast zlib level: ~1.7 s a method at 1200x680
+      writers.save_png(result_path(self.workdir, method.name, a, scene), image,
+                       compress_level=1)
     for name, extract in self.extractors.items():
       writers.save_npz(feature_path(self.workdir, name, method.name, scene),
                       features=extract(images), angles=np.asarray(self.angles))
