@@ -238,6 +238,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.output.step_images = "inpainted"
   # The contact sheet's width at most (px): its columns are shrunk to fit (0 = full size).
   c.output.contact_sheet_width = 1920
+  # zlib level of every PNG of the run (0-9; the pixels are the same at every level): 6
+  # is PIL's default, 1 encodes a 1200x680 view ~3x faster into a file ~12 % larger (the
+  # evaluation's, whose runs are removed after their records).
+  c.output.png_compress_level = 6
   # Write files on a background thread while the next stage runs (all of them are
   # written, and any error raised, before the run commits its workdir).
   c.output.background = True

@@ -114,6 +114,7 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # ground-truth frame at the size it is scored at.
   p.caption.backend = "mapping"  # input/image_prompt_mapping.json of the dataset
   p.output.turntable = False
+  p.output.png_compress_level = 1  # its runs' files are removed unless eval.keep_runs
   return configs.apply_variants(c, variants, VARIANTS)
 
 

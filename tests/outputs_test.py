@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from fd_jax.completion import outputs, pipeline
 from fd_jax.completion import schedule as schedule_lib
@@ -216,6 +217,8 @@ def test_contact_sheet_is_shrunk_to_its_width():
     ("step_scenes", "deltas", "step_scenes 'deltas' is unknown"),
     ("step_images", "render", "step_images 'render' is unknown"),
     ("contact_sheet_width", -1, "contact_sheet_width must be"),
+    ("png_compress_level", 10, "png_compress_level must be a zlib level 0..9, got 10"),
+    ("png_compress_level", True, "png_compress_level must be a zlib level 0..9, got True"),
 ])
 def test_bad_output_settings_are_user_errors(field, value, match):
   c = one_pose_config()
@@ -223,3 +226,25 @@ def test_bad_output_settings_are_user_errors(field, value, match):
     c.output[field] = value
   with pytest.raises(UserError, match=match):
     pipeline.validate_config(c, None)
+
+
+def test_png_levels_keep_the_pixels_and_trade_size(tmp_path):
+  y, x = np.mgrid[0:120, 0:160] / 160.0  # a photograph-like smooth image with texture
+  rng = np.random.default_rng(0)
+  image = np.stack([x, y, 0.5 * (x + y)], -1) + rng.uniform(0, 0.03, (120, 160, 3))
+  image = np.clip(image, 0, 1).astype(np.float32)
+  sizes = {}
+  for level in (0, 1, 9):
+    path = str(tmp_path / f"{level}.png")
+    outputs._png(_config_with(png_compress_level=level))(path, image)  # pylint: disable=protected-access
+    np.testing.assert_array_equal(np.asarray(Image.open(path)), writers.to_uint8(image))
+    sizes[level] = os.path.getsize(path)
+  assert sizes[0] > sizes[1] > sizes[9]
+
+
+def _config_with(**output):
+  c = one_pose_config()
+  with c.unlocked():
+    for k, v in output.items():
+      c.output[k] = v
+  return c

@@ -43,6 +43,7 @@ writes while the run goes on.
 
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -85,6 +86,16 @@ def check_config(output_cfg) -> None:
   if isinstance(w, bool) or not isinstance(w, int) or w < 0:
     raise UserError(f"output.contact_sheet_width must be a whole number of pixels >= 0 (0 = "
                     f"full size), got {w!r}; e.g. --config.output.contact_sheet_width=1920")
+  level = output_cfg.png_compress_level
+  if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 9:
+    raise UserError(f"output.png_compress_level must be a zlib level 0..9, got {level!r}; "
+                    "e.g. --config.output.png_compress_level=1")
+
+
+def _png(config):
+  """`writers.save_png` at the run's `output.png_compress_level`."""
+  return functools.partial(writers.save_png,
+                           compress_level=int(config.output.png_compress_level))
 
 
 def step_tag(index: int, pose) -> str:
@@ -131,7 +142,7 @@ def write_start(stage, config, view, scene0, caption: str, *, submit=_now) -> di
   submit(writers.save_json, stage.file("config.json"),
          json.loads(config.to_json_best_effort()))
   submit(_write_text, stage.file("caption.txt"), caption + "\n")
-  submit(writers.save_png, stage.file("input.png"), view.image)
+  submit(_png(config), stage.file("input.png"), view.image)
   rel = "scenes/00_input.npz"
   if config.output.step_scenes == "all":
     submit(writers.save_npz, stage.file(rel), **scene_arrays(scene0))
@@ -150,9 +161,9 @@ def write_step(stage, config, cameras: dict, index: int, pose, cam, obs, complet
   files = {"mask": f"steps/{tag}_mask.png", "inpainted": f"steps/{tag}_inpainted.png"}
   if config.output.step_images == "all":
     files = {"render": f"steps/{tag}_render.png", **files}
-    submit(writers.save_png, stage.file(files["render"]), obs.rgb)
-  submit(writers.save_png, stage.file(files["mask"]), obs.hole)
-  submit(writers.save_png, stage.file(files["inpainted"]), completed.image)
+    submit(_png(config), stage.file(files["render"]), obs.rgb)
+  submit(_png(config), stage.file(files["mask"]), obs.hole)
+  submit(_png(config), stage.file(files["inpainted"]), completed.image)
   rel = f"scenes/{tag}.npz"
   if config.output.step_scenes == "all":
     submit(writers.save_npz, stage.file(rel), **scene_arrays(scene))
@@ -251,10 +262,10 @@ def write_final(stage, config, view, poses, eval_poses, scene, renderer, initial
   for pose in eval_poses:
     out = renderer(scene, pose.camera(view.camera))
     renders[pose] = out.rgb
-    submit(writers.save_png, stage.file("views", f"{pose.file_tag}.png"), out.rgb)
+    submit(_png(config), stage.file("views", f"{pose.file_tag}.png"), out.rgb)
     per_angle[pose.key] = _pose_metrics(config, out, view.ground_truth.get(pose),
                                         initial_observed[pose])
-  submit(writers.save_png, stage.file("contact_sheet.png"),
+  submit(_png(config), stage.file("contact_sheet.png"),
          contact_sheet(poses, renders, view.ground_truth,
                        max_width=int(config.output.contact_sheet_width)))
   if config.output.turntable:
