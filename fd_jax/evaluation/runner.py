@@ -196,7 +196,7 @@ class SceneEvaluator:
     # One per render settings: compiled functions are shared, and renders of a scene
     # still alive at a camera it was rendered at are remembered (`Renderer`).
     self._renderers = {}
-    self._made = None  # (config JSON, _Made) of the last non-pipeline method's start
+    self._made = None  # (config JSON, _Made): the last method's R0, caption, I0 and depth
 
   # -- ground truth ---------------------------------------------------------------------
 
