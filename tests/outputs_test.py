@@ -178,10 +178,10 @@ def test_a_failed_write_leaves_no_workdir_and_keeps_the_previous_run(runs, tmp_p
   real = writers.save_png
   boom = OSError(28, "No space left on device")
 
-  def failing(path, image):
+  def failing(path, image, **kw):
     if path.endswith("_inpainted.png"):
       raise boom
-    real(path, image)
+    real(path, image, **kw)
 
   monkeypatch.setattr(writers, "save_png", failing)
   c = one_pose_config()
