@@ -94,8 +94,8 @@ def dumps_json(obj, **kwargs) -> str:
 
 def save_png(path: str, image: np.ndarray, *, compress_level: int = 6) -> None:
   """float [H,W,3] / [H,W] in [0,1], or bool masks, as an 8-bit PNG. `compress_level`
-  0-9 (zlib's; 6 is PIL's default): 1 writes a 1200x680 photograph ~5x faster (75 against
-  366 ms here) into a file ~12 % larger; the pixels are the same at every level."""
+  0-9 (zlib's; 6 is PIL's default): 1 writes a 1200x680 photograph ~3x faster (75 against
+  235 ms here) into a file ~12 % larger; the pixels are the same at every level."""
   arr = np.asarray(image)
   arr = (arr.astype(np.uint8) * 255) if arr.dtype == bool else to_uint8(arr)
   with atomic_write(path) as f:

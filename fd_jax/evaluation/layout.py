@@ -11,7 +11,12 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["angle_key", "record_path", "result_path", "view_result_path", "feature_path"]
+__all__ = ["angle_key", "record_path", "result_path", "view_result_path", "feature_path",
+           "RESULT_PNG_LEVEL"]
+
+# zlib level of the result PNGs (`writers.save_png`): the same pixels as PIL's default 6,
+# ~0.08 s instead of ~0.24 s a 1200x680 image, files ~12 % larger.
+RESULT_PNG_LEVEL = 1
 
 
 def angle_key(angle: float) -> str:

@@ -47,7 +47,7 @@ def _filter(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 
   On the host with OpenCV's separable filter, the 'same' output cropped to the windows
   that lie inside the image (the border rule then never matters). SSIM is a host metric:
-  XLA:CPU's convolution took ~2 s for one 1200x680 view, OpenCV a few ms.
+  with XLA:CPU's convolution one 1200x680 view's SSIM took ~2 s, with OpenCV ~0.1 s.
   """
   r = (w.shape[0] - 1) // 2
   y = cv2.sepFilter2D(np.ascontiguousarray(x, np.float32), cv2.CV_32F, w, w,

@@ -161,7 +161,7 @@ def evaluate(ev, pipeline_config, method, scene: str, *, seed: int) -> dict:
     record["paths"][path.name] = entry
     for k, image in zip(keys, images[1:]):
       writers.save_png(layout.view_result_path(ev.workdir, method.name, path.name, k, scene),
-                       image, compress_level=1)
+                       image, compress_level=layout.RESULT_PNG_LEVEL)
     saved.append(images[1:])
   ev.describe(record, method, cfg, made)
   if timing:

@@ -79,7 +79,8 @@ from fd_jax.evaluation.methods import (DEPRECATED, KINDS, TWO_D_KINDS as _2D_KIN
                                        methods_from_config)
 from fd_jax.evaluation import table as eval_table
 from fd_jax.evaluation import view_consistency
-from fd_jax.evaluation.layout import angle_key, feature_path, record_path, result_path
+from fd_jax.evaluation.layout import (RESULT_PNG_LEVEL, angle_key, feature_path, record_path,
+                                      result_path)
 from fd_jax.splatting import camera as camera_lib
 
 __all__ = ["KINDS", "DEPRECATED", "Method", "method_label", "method_from_config",
@@ -357,9 +358,9 @@ class SceneEvaluator:
     self.describe(record, method, cfg, made)
     if made.done is not None:
       record["pipeline_timing_s"] = made.done.metrics["timing_s"]
-    for a, image in zip(self.angles, images):  # fast zlib level: ~1.7 s a method at 1200x680
+    for a, image in zip(self.angles, images):
       writers.save_png(result_path(self.workdir, method.name, a, scene), image,
-                       compress_level=1)
+                       compress_level=RESULT_PNG_LEVEL)
     for name, extract in self.extractors.items():
       writers.save_npz(feature_path(self.workdir, name, method.name, scene),
                       features=extract(images), angles=np.asarray(self.angles))
