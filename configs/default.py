@@ -65,6 +65,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
   c.predictor.second_layer_opacity = 0.99
   c.predictor.second_layer_scale_factor = 0.5  # Its footprint factor (0 = scale_factor).
+  # On the near side of a depth edge (a 3x3 neighbour more than this much deeper) the
+  # second Gaussian is that neighbour's surface and colour: the background extended
+  # behind the edge, which moving views uncover (docs/pipeline.md "R0"). 0 = off.
+  c.predictor.second_layer_edge_ratio = 0.05
   # New views' hole pixels are lifted at 1/this of the resolution (blocks of d x d pixels,
   # d^2 fewer Gaussians, d times wider): inpainted fills carry little fine detail. 1 = per
   # pixel (e.g. for a diffusion inpainter's detailed fills).

@@ -102,6 +102,71 @@ def test_predictor_places_gaussians_on_the_pixel_rays():
   np.testing.assert_allclose(np.asarray(two.opacities[24 * 32:]), 0.7, rtol=1e-5)
 
 
+def _step_scene(edge_ratio):
+  """A red plane at 2 m (columns < 16) beside a blue one at 4 m, one invalid pixel."""
+  cam = camera.make_camera(fx=40.0, fy=40.0, cx=16.0, cy=12.0, width=32, height=24)
+  depth = np.where(np.arange(32) < 16, 2.0, 4.0)[None].repeat(24, 0).astype(np.float32)
+  depth[3, 5] = 0.0  # invalid
+  image = np.zeros((24, 32, 3), np.float32)
+  image[:, :16, 0], image[:, 16:, 2] = 1.0, 1.0
+  p = predictor.GeometricPredictor(scale_factor=0.25, second_layer=True,
+                                   second_layer_scale_factor=0.5,
+                                   second_layer_edge_ratio=edge_ratio)
+  return cam, image, p(image, depth, cam)
+
+
+def test_the_second_layer_at_a_depth_edge_extends_the_background_behind_it():
+  n = 24 * 32
+  cam, image, scene = _step_scene(0.05)
+  z = np.asarray(scene.means[n:, 2]).reshape(24, 32)
+  rgb = np.asarray(gs.sh_dc_to_rgb(scene.sh[n:, 0])).reshape(24, 32, 3)
+  # Column 15 (2 m) has a 4 m neighbour: its second Gaussian is that neighbour's surface
+  # and colour; column 14 sees only 2 m neighbours: 5 % behind itself, its own colour.
+  np.testing.assert_allclose(z[10, 15], 4.0, rtol=1e-6)
+  np.testing.assert_allclose(rgb[10, 15], [0, 0, 1], atol=1e-6)
+  np.testing.assert_allclose(z[10, 14], 2.1, rtol=1e-6)
+  np.testing.assert_allclose(rgb[10, 14], [1, 0, 0], atol=1e-6)
+  np.testing.assert_allclose(z[:, 16:], 4.2, rtol=1e-6)  # the far side has no deeper one
+  valid = np.asarray(scene.valid).reshape(2, 24, 32)
+  assert not valid[:, 3, 5].any() and valid.sum() == 2 * (n - 1)  # invalid stays invalid
+  # At I0's camera the front layer hides it: the render is as close to I0 as without it
+  # (closer: the old second layer of column 15 bled red onto column 16).
+  seen = np.ones((24, 32), bool)
+  seen[2:5, 4:7] = False  # the invalid pixel's own hole
+  psnr = lambda s: float(metrics.psnr(np.asarray(rasterizer.render(s, cam).rgb), image, seen))
+  assert psnr(scene) > psnr(_step_scene(0.0)[2]) + 1.0
+
+
+def test_the_edge_layer_fills_a_disocclusion_with_the_background():
+  """The camera 0.2 m to the right: the red plane moves 4 px left, the blue one 2 px, and
+  columns 12-13 see the blue plane behind the red edge, which I0 did not see. Without the
+  edge layer the red edge's wide second Gaussian smears red into them (column 12 red at
+  alpha 0.64); with it they are mostly blue."""
+  moved = lambda cam: camera.translate(cam, jnp.array([0.2, 0.0, 0.0]))
+  cam, _, with_edge = _step_scene(0.05)
+  _, _, without = _step_scene(0.0)
+  got = rasterizer.render(with_edge, moved(cam))
+  old = rasterizer.render(without, moved(cam))
+  rows, strip, blue = slice(6, 18), slice(12, 14), np.array([0.0, 0.0, 1.0])
+  error = lambda out: float(np.abs(np.asarray(out.rgb)[rows, strip] - blue).mean())
+  assert error(got) < 0.6 * error(old)
+  assert np.asarray(got.alpha)[rows, 13].min() > 0.8
+  np.testing.assert_allclose(np.asarray(got.rgb)[rows, 13], np.broadcast_to(blue * 0.85, (12, 3)),
+                             atol=0.06)
+  # Away from the edge the two scenes render alike.
+  np.testing.assert_allclose(np.asarray(got.rgb)[:, 20:], np.asarray(old.rgb)[:, 20:], atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
+def test_a_bad_edge_ratio_is_a_user_error(bad):
+  from configs import default  # pylint: disable=g-import-not-at-top
+  from fd_jax.completion import pipeline  # pylint: disable=g-import-not-at-top
+  c = default.get_config()
+  c.predictor.second_layer_edge_ratio = bad
+  with pytest.raises(pipeline.UserError, match="second_layer_edge_ratio=.* must be a number"):
+    pipeline.validate_config(c)
+
+
 @pytest.mark.parametrize("sh_degree", [0, 1])
 def test_to_world_moves_means_and_rotations(sh_degree):
   """A camera-space scene rendered at identity == its world version rendered at the camera

@@ -68,7 +68,13 @@ class GeometricPredictor:
   the ray `thickness` times that, so surfaces are thin discs facing the camera.
   Colour is the pixel colour (SH DC), opacity constant. The optional second layer sits
   `second_layer_offset` (relative) behind the first with its own footprint
-  (`second_layer_scale_factor`, 0 = `scale_factor`) and opacity.
+  (`second_layer_scale_factor`, 0 = `scale_factor`) and opacity. With
+  `second_layer_edge_ratio` > 0, a pixel on the near side of a depth edge (its 3x3
+  neighbourhood holds a valid depth more than that ratio deeper) gets, instead, the
+  deepest neighbour's depth and colour on its own ray: the background extended one pixel
+  behind the edge. Hidden at I0's camera and in rotations (same ray), it is what a moving
+  camera sees first in the strip the foreground uncovers, instead of a smear of the
+  foreground's colour (docs/pipeline.md "R0").
 
   Sharp in front, smooth behind: a small front footprint makes the render at the
   input camera nearly exact (a neighbour's alpha at a pixel centre is ~exp(-1/(2 var))),
@@ -88,6 +94,7 @@ class GeometricPredictor:
   second_layer_offset: float = 0.05
   second_layer_opacity: float = 0.5
   second_layer_scale_factor: float = 0.0
+  second_layer_edge_ratio: float = 0.0
   border: ClassVar[int] = 0  # one Gaussian per image pixel only
 
   def __call__(self, image, depth, camera) -> gs.GaussianScene:
@@ -99,6 +106,25 @@ class GeometricPredictor:
     return _geometric_scene(self, image, depth, camera)
 
 
+def _deepest_neighbour(depth, image):
+  """(depth [H, W], colour [H, W, 3]) of the deepest valid pixel of each pixel's 3x3
+  neighbourhood (itself included; invalid depths, non-finite or <= 0, never win)."""
+  h, w = depth.shape
+  valid = jnp.isfinite(depth) & (depth > 0)
+  d = jnp.pad(jnp.where(valid, depth, -jnp.inf), 1, constant_values=-jnp.inf)
+  c = jnp.pad(image, ((1, 1), (1, 1), (0, 0)))
+  best_d, best_c = jnp.where(valid, depth, -jnp.inf), image
+  for dy in (-1, 0, 1):
+    for dx in (-1, 0, 1):
+      if dy == dx == 0:
+        continue
+      nd = d[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+      better = nd > best_d
+      best_d = jnp.where(better, nd, best_d)
+      best_c = jnp.where(better[..., None], c[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], best_c)
+  return best_d, best_c
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def _geometric_scene(p: GeometricPredictor, image, depth, camera) -> gs.GaussianScene:
   """GeometricPredictor's scene, one compiled program per predictor and image size (an
@@ -106,12 +132,18 @@ def _geometric_scene(p: GeometricPredictor, image, depth, camera) -> gs.Gaussian
   rays = pixel_rays(camera)
   quats = _ray_quats(rays)
   focal = 0.5 * (camera.fx + camera.fy)
-  layers = [(depth, p.opacity, p.scale_factor)]
+  layers = [(depth, image, p.opacity, p.scale_factor)]
   if p.second_layer:
-    layers.append((depth * (1.0 + p.second_layer_offset), p.second_layer_opacity,
+    back, colour = depth * (1.0 + p.second_layer_offset), image
+    if p.second_layer_edge_ratio > 0:
+      far, far_colour = _deepest_neighbour(depth, image)
+      edge = (far > depth * (1.0 + p.second_layer_edge_ratio)) & (depth > 0)
+      back = jnp.where(edge, far, back)
+      colour = jnp.where(edge[..., None], far_colour, colour)
+    layers.append((back, colour, p.second_layer_opacity,
                    p.second_layer_scale_factor or p.scale_factor))
   scenes = []
-  for layer_depth, opacity, scale_factor in layers:
+  for layer_depth, layer_colour, opacity, scale_factor in layers:
     means = (rays * layer_depth[..., None]).reshape(-1, 3)
     # Distance along the ray grows like depth * |ray|; the footprint with it.
     footprint = scale_factor * layer_depth.reshape(-1) / focal
@@ -120,6 +152,6 @@ def _geometric_scene(p: GeometricPredictor, image, depth, camera) -> gs.Gaussian
     n = means.shape[0]
     scenes.append(gs.make_scene(
         means=means, quats=quats, scales=scales, opacities=jnp.full((n,), opacity),
-        colors=image.reshape(-1, 3), sh_degree=p.sh_degree,
+        colors=layer_colour.reshape(-1, 3), sh_degree=p.sh_degree,
         valid=jnp.isfinite(layer_depth.reshape(-1)) & (layer_depth.reshape(-1) > 0)))
   return scenes[0] if len(scenes) == 1 else gs.concatenate(scenes)

@@ -116,7 +116,8 @@ def _geometric(c):
       second_layer=c.predictor.second_layer,
       second_layer_offset=c.predictor.second_layer_offset,
       second_layer_opacity=c.predictor.second_layer_opacity,
-      second_layer_scale_factor=c.predictor.second_layer_scale_factor)
+      second_layer_scale_factor=c.predictor.second_layer_scale_factor,
+      second_layer_edge_ratio=c.predictor.second_layer_edge_ratio)
 
 
 # The predictors join the backends' table (`fd_jax.backends.register`, kind "predictor"),

@@ -3,6 +3,8 @@ one-line `fd_jax.errors.UserError` naming the field and the fix."""
 
 from __future__ import annotations
 
+import math
+
 from fd_jax import backends
 from fd_jax.completion import hosts as hosts_lib
 from fd_jax.completion import optimise
@@ -44,6 +46,11 @@ def validate_config(config, hosts: hosts_lib.Hosts | None = None) -> None:
     raise UserError(f"output.turntable_format {config.output.turntable_format!r} is unknown; "
                     "use mp4 or gif")
   inputs.check_working_size(config.input)
+  ratio = config.predictor.second_layer_edge_ratio
+  if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not ratio >= 0 \
+      or not math.isfinite(ratio):
+    raise UserError(f"predictor.second_layer_edge_ratio={ratio!r} must be a number >= 0 (the "
+                    "relative depth step that makes a pixel a depth edge; 0 = off)")
   for name, value, low in (
       ("predictor.new_view_downsample", config.predictor.new_view_downsample, 1),
       ("optimise.crop_pixels", config.optimise.crop_pixels, 0)):
