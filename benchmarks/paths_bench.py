@@ -15,7 +15,8 @@ Usage:  python benchmarks/paths_bench.py [--workdir runs/paths_bench] [--rooms 2
 Prints the tables and the targets (met or not, with the figures): the pipeline beats
 warp_depth_2d on PSNR and FID at every view of every path, PSNR-hole at least level;
 the pipeline's reprojection consistency >= 30 dB at every pair (with pixels) of both
-protocols; on the motorcycle pair the completed scene >= 25.3 dB on the covered pixels.
+protocols; on the motorcycle pair the completed scene >= 25.3 dB on the pixels that
+figure was measured on (motorcycle_stereo.reference_mask; R0's larger mask is reported).
 Both evaluations are resumable (a re-run with the same WORKDIR only assembles).
 `--results FILE` writes the tables, with date, commit and command, between the
 `paths_bench` markers of FILE. The full size (20 rooms at 600x340, supersample 3) is the
@@ -165,7 +166,10 @@ def main():
            f"{moto['warp_depth_2d_psnr_covered']:.2f} dB; on the pixels the depth warp lands on "
            f"({moto['seen_fraction']:.1%}) R0 {moto['r0_psnr_seen']:.2f}, completed "
            f"{moto['pipeline_psnr_seen']:.2f}, {BASELINE} {moto['warp_depth_2d_psnr_seen']:.2f} dB;"
-           f" full frame: the completed scene {moto['pipeline_psnr']:.2f} dB (SSIM "
+           f" on the pixels of the {MOTORCYCLE_DB} dB figure (the single-layer splat's, "
+           f"{moto['reference_fraction']:.1%}) R0 {moto['r0_psnr_reference']:.2f}, completed "
+           f"{moto['pipeline_psnr_reference']:.2f}, {BASELINE} "
+           f"{moto['warp_depth_2d_psnr_reference']:.2f} dB; full frame: the completed scene {moto['pipeline_psnr']:.2f} dB (SSIM "
            f"{moto['pipeline_ssim']:.3f}), {BASELINE} {moto['warp_depth_2d_psnr']:.2f} dB (SSIM "
            f"{moto['warp_depth_2d_ssim']:.3f}).", ""]
   targets = [
@@ -173,9 +177,9 @@ def main():
       ("FID below warp_depth_2d at every view", view_misses["fid"]),
       ("PSNR-hole at least level", view_misses["psnr_hole"]),
       (f"reprojection consistency >= {CONSISTENCY_DB:g} dB at every pair", cons_misses),
-      (f"motorcycle covered >= {MOTORCYCLE_DB} dB",
-       [] if moto["pipeline_psnr_covered"] >= MOTORCYCLE_DB else
-       [f"{moto['pipeline_psnr_covered']:.2f} dB"]),
+      (f"motorcycle >= {MOTORCYCLE_DB} dB on the figure's covered pixels",
+       [] if moto["pipeline_psnr_reference"] >= MOTORCYCLE_DB else
+       [f"{moto['pipeline_psnr_reference']:.2f} dB"]),
   ]
   lines += ["Targets:", ""] + [f"- {what}: {'met' if not miss else 'NOT met: ' + '; '.join(miss)}"
                                for what, miss in targets]

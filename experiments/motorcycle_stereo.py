@@ -44,6 +44,11 @@ from fd_jax.splatting import rasterizer
 
 F_PX, CX0, CY, DOFFS, BASELINE_M = 994.978, 311.193, 254.877, 31.086, 0.193001
 MIN_SCALE, MAX_SCALE = 0.1, 2.0  # 74x50 to 1482x1000 px
+# The predictor of the 25.3 dB figure (issue #25's target, commit 7749cc1): one Gaussian a
+# pixel at footprint 0.5. Today's R0 (two layers, the second one the background at depth
+# edges) covers more pixels, disocclusion edges the old splat left out; the completed
+# scene is also scored on the old splat's covered pixels, where the figure was measured.
+REFERENCE_PREDICTOR = {"scale_factor": 0.5, "second_layer": False}
 
 _CONFIG = cli.define_config("configs/default.py")
 _SCALE = flags.DEFINE_float("scale", 0.5, f"Resize factor of the 741x500 pair "
@@ -96,9 +101,20 @@ def evaluate(config, scale: float = 0.5):
   return result, {"render": rgb, "covered": covered, "left": left, "right": right}
 
 
+def reference_mask(config, scale: float = 0.5) -> np.ndarray:
+  """[h, w] bool: the pixels the 25.3 dB figure was measured on, `evaluate`'s covered
+  pixels with `config`'s predictor set to REFERENCE_PREDICTOR (88 % at 0.5x)."""
+  cfg = config.copy_and_resolve_references()
+  with cfg.unlocked():
+    cfg.predictor.update(REFERENCE_PREDICTOR)
+  _, images = evaluate(cfg, scale)
+  return images["covered"]
+
+
 def evaluate_completed(config, scale: float = 0.5):
   """(metrics, images): the pipeline's completed scene and `warp_depth_2d` at the right
-  camera against the real right image, on the covered pixels (R0's, as `evaluate`) and
+  camera against the real right image, on the covered pixels (R0's, as `evaluate`; and
+  `reference_mask`'s: keys `*_psnr_reference`), on the pixels the depth warp lands on and
   the full frame. `config`: `configs/default.py`'s; input, turntable and path video are
   set here."""
   left, right, depth, left_cam, right_cam = load_pair(scale)
@@ -125,6 +141,7 @@ def evaluate_completed(config, scale: float = 0.5):
                                   rel_tol=float(cfg.reproject.rel_tol))
   hole = np.asarray(masking.dilate(warp.hole, pixels=int(cfg.mask.dilate_px)))
   seen = ~hole
+  reference = reference_mask(config, scale)
   inpainter = backends.make_backend(backends.INPAINTERS, "inpaint", cfg.inpaint.backend, cfg)
   warped = np.where(hole[..., None], inpainter(warp.image, hole, prompt=done.caption, seed=0),
                     warp.image)
@@ -145,6 +162,10 @@ def evaluate_completed(config, scale: float = 0.5):
       "r0_psnr_seen": float(metrics.psnr(np.asarray(r0.rgb), right, seen)),
       "pipeline_psnr_seen": float(metrics.psnr(completed, right, seen)),
       "warp_depth_2d_psnr_seen": float(metrics.psnr(warped, right, seen)),
+      "reference_fraction": float(reference.mean()),
+      "r0_psnr_reference": float(metrics.psnr(np.asarray(r0.rgb), right, reference)),
+      "pipeline_psnr_reference": float(metrics.psnr(completed, right, reference)),
+      "warp_depth_2d_psnr_reference": float(metrics.psnr(warped, right, reference)),
   }
   return result, {"completed": completed, "warp_depth_2d": warped}
 

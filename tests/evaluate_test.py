@@ -108,7 +108,13 @@ def test_pipeline_views_are_consistent_and_per_view_noise_is_not(data, smoke_eva
     assert c["pairs"] == ["-10/+10", "+10/+20"]
     pair = c["reprojection"]["+10/+20"]
     assert pair["pixels"] > 100 and np.isfinite(pair["psnr"]) and pair["psnr"] > 30.0, pair
-    assert 0 <= c["flow_epe"]["mean"] < 5.0
+    # Flow EPE is read on the 10-degree step: over the 20-degree jump -10/+10 (25 px at
+    # 120x68, flat walls) DIS flips between solutions: scene 7 0.78 px, and 15.7 px with
+    # predictor.second_layer_edge_ratio 0.05, whose renders differ from it by 3/255 on
+    # average; the yaw tables show ~20 px there for every method.
+    assert 0 <= c["flow_epe"]["+10/+20"] < 1.0  # measured 0.23-0.26 px
+    assert c["flow_epe"]["mean"] == pytest.approx(
+        (c["flow_epe"]["-10/+10"] + c["flow_epe"]["+10/+20"]) / 2)
     views = [np.asarray(Image.open(w / "results" / "flashdreamer" / evaluation.angle_key(a)
                                    / f"{s}.png"), np.float32) / 255.0 for a in angles]
     noisy = [np.where(u[..., None], rng.uniform(size=v.shape), v).astype(np.float32)

@@ -69,3 +69,19 @@ def test_the_completed_scene_at_the_right_camera(completed, result):
   assert 0.05 < got["warp_depth_2d_hole_fraction"] < 0.4
   # Measured at 0.25x: 23.3 dB against 21.9 (covered 24.5 against R0 24.3).
   assert got["pipeline_psnr"] > got["warp_depth_2d_psnr"] + 0.5
+
+
+def test_the_figure_of_the_target_is_scored_on_its_own_pixels(completed):
+  """Issue #25's 25.3 dB was measured on a single-layer splat's covered pixels; today's R0
+  covers more (disocclusion edges, where every method is worst). `reference_mask` is that
+  splat's mask: fewer pixels than R0's, scoring higher for R0 and the completed scene."""
+  got, _ = completed
+  program = _program()
+  assert program.REFERENCE_PREDICTOR == {"scale_factor": 0.5, "second_layer": False}
+  mask = program.reference_mask(default.get_config(), scale=0.25)
+  assert mask.shape == (125, 185) and mask.dtype == bool
+  assert got["reference_fraction"] == pytest.approx(mask.mean())
+  assert 0.7 < got["reference_fraction"] < got["r0_covered_fraction"] - 0.02
+  assert got["r0_psnr_reference"] > got["r0_psnr_covered"] + 0.5
+  assert got["pipeline_psnr_reference"] > got["pipeline_psnr_covered"] + 0.5
+  assert got["pipeline_psnr_reference"] > got["warp_depth_2d_psnr_reference"]
