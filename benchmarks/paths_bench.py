@@ -20,8 +20,9 @@ figure was measured on (motorcycle_stereo.reference_mask; R0's larger mask is re
 Both evaluations are resumable (a re-run with the same WORKDIR only assembles).
 `--results FILE` writes the tables, with date, commit and command, between the
 `paths_bench` markers of FILE. The full size (20 rooms at 600x340, supersample 3) is the
-default; a loaded 2-core machine needs about 10 min a room for the path protocol at
-300x170 (measured), so `--rooms 3 --size 300x170 --supersample 2` is the quick check.
+default: on the 2-core machine the path protocol took 17.4 min and the yaw protocol 7.1 min
+in two `experiments/evaluate.py` shards (docs/results.md), after ~30 min writing the suite;
+`--rooms 3 --size 300x170 --supersample 2` is the quick check (the path protocol ~2 min).
 """
 
 from __future__ import annotations
