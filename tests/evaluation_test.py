@@ -185,6 +185,30 @@ def test_select_scenes_of_the_synthetic_suite_keeps_its_seeds(tmp_path):
   assert evaluation.select_scenes(str(tmp_path), d) == ["7", "100", "101", "102", "103"]
 
 
+def test_shards_write_only_their_own_rooms_of_the_synthetic_suite(tmp_path):
+  """Two shards of one evaluation write the suite in parallel: each renders its rooms
+  only, both list every seed (their scenes.json and shard split agree) and the caption
+  mapping names every room whichever shard wrote it last."""
+  c = eval_synthetic.get_config()
+  c.data.synthetic_first_seed, c.data.synthetic_count = 5, 3
+  c.data.synthetic_width, c.data.synthetic_height, c.data.synthetic_supersample = 32, 18, 1
+  root = evaluation.dataset_root(c, str(tmp_path), index=1, num=2)
+  assert root == str(tmp_path / "suite")
+  assert replica.scenes(root) == ["6"]  # shard 1 of 2 of seeds 5, 6, 7
+  assert evaluation.select_scenes(root, c.data) == ["5", "6", "7"]
+  assert evaluation.shard(evaluation.select_scenes(root, c.data), 1, 2) == ["6"]
+  evaluation.dataset_root(c, str(tmp_path), index=0, num=2)
+  assert replica.scenes(root) == ["5", "6", "7"]
+  captions = json.loads(open(replica.paths(root, "")["captions"], encoding="utf-8").read())
+  assert sorted(captions) == ["5_4.jpg", "6_4.jpg", "7_4.jpg"]
+  c.data.scenes, c.data.root = "7", str(tmp_path / "other")  # data.scenes picks the rooms
+  evaluation.dataset_root(c, str(tmp_path), index=0, num=1)
+  assert replica.scenes(str(tmp_path / "other")) == ["7"]
+  c.data.scenes = "8"
+  with pytest.raises(UserError, match="scene\\(s\\) 8 not in"):
+    evaluation.select_scenes(str(tmp_path / "other"), c.data)
+
+
 def test_select_scenes_of_an_empty_or_missing_folder(tmp_path):
   with pytest.raises(UserError, match="is not a folder"):
     evaluation.select_scenes(str(tmp_path / "nope"), _Data())

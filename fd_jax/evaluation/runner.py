@@ -104,17 +104,19 @@ def select_scenes(root: str, data_cfg) -> list[str]:
   """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`.
 
   For the synthetic suite (`data.synthetic`) "all" means its seeds (`synthetic_count`
-  from `synthetic_first_seed`), not every room a folder written by a larger run holds."""
+  from `synthetic_first_seed`), not every room a folder written by a larger run holds.
+  The suite's rooms need not all be written yet: each shard writes its own
+  (`dataset_root`), so its seeds count as available.
+  """
   available = replica.require_scenes(root, "data.root")
   wanted = [s.strip() for s in str(data_cfg.scenes).split(",") if s.strip()]
-  missing = [s for s in wanted if s not in available]
+  synthetic = bool(getattr(data_cfg, "synthetic", False))
+  seeds = [str(s) for s in synthetic_seeds(data_cfg)] if synthetic else []
+  missing = [s for s in wanted if s not in available and s not in seeds]
   if missing:
     raise UserError(f"scene(s) {', '.join(missing)} not in {root} (input/{{scene}}_4.jpg); "
                     f"it has {', '.join(available)}")
-  if not wanted and getattr(data_cfg, "synthetic", False):
-    seeds = {str(s) for s in synthetic_seeds(data_cfg)}
-    available = [s for s in available if s in seeds]
-  out = wanted or available
+  out = wanted or (seeds if synthetic else available)
   if int(data_cfg.num_scenes) > 0:
     out = out[:int(data_cfg.num_scenes)]
   return out
@@ -456,8 +458,10 @@ def _extractors(metrics_cfg, log):
   return extractors, clip
 
 
-def dataset_root(config, workdir: str) -> str:
-  """`data.root`; for the synthetic suite, written there (default W/suite) if missing."""
+def dataset_root(config, workdir: str, index: int = 0, num: int = 1) -> str:
+  """`data.root`; for the synthetic suite, written there (default W/suite) if missing:
+  the rooms of shard `index` of `num` only (those `select_scenes` then `shard` give it),
+  so shards write the suite in parallel, each its own rooms (and the same captions)."""
   d = config.data
   if not d.synthetic:
     if not d.root:
@@ -465,8 +469,12 @@ def dataset_root(config, workdir: str) -> str:
     return d.root
   root = d.root or os.path.join(workdir, "suite")
   seeds = synthetic_seeds(d)
+  wanted = [s.strip() for s in str(d.scenes).split(",") if s.strip()] or [str(s) for s in seeds]
+  if int(d.num_scenes) > 0:
+    wanted = wanted[:int(d.num_scenes)]
   have = set(replica.scenes(root))
-  missing = [s for s in seeds if str(s) not in have]
+  mine = set(shard(wanted, index, num))
+  missing = [s for s in seeds if str(s) in mine and str(s) not in have]
   if missing:
     print(f"writing {len(missing)} synthetic scene(s) to {root} "
           f"({d.synthetic_width}x{d.synthetic_height})", flush=True)
@@ -548,7 +556,7 @@ def run(config, workdir: str) -> dict | None:
   executor = executor_lib.settings_from_config(config.eval, "eval")
   if os.path.exists(workdir) and not os.path.isdir(workdir):
     raise UserError(f"workdir {workdir} exists and is not a folder")
-  root = dataset_root(config, workdir)
+  root = dataset_root(config, workdir, index, num)
   scenes = select_scenes(root, config.data)
   mine = shard(scenes, index, num)
   captioning = [apply_overrides(config.pipeline, m.overrides).caption for m in methods]
