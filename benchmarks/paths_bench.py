@@ -170,7 +170,8 @@ def main():
            f" on the pixels of the {MOTORCYCLE_DB} dB figure (the single-layer splat's, "
            f"{moto['reference_fraction']:.1%}) R0 {moto['r0_psnr_reference']:.2f}, completed "
            f"{moto['pipeline_psnr_reference']:.2f}, {BASELINE} "
-           f"{moto['warp_depth_2d_psnr_reference']:.2f} dB; full frame: the completed scene {moto['pipeline_psnr']:.2f} dB (SSIM "
+           f"{moto['warp_depth_2d_psnr_reference']:.2f} dB; full frame: the completed scene "
+           f"{moto['pipeline_psnr']:.2f} dB (SSIM "
            f"{moto['pipeline_ssim']:.3f}), {BASELINE} {moto['warp_depth_2d_psnr']:.2f} dB (SSIM "
            f"{moto['warp_depth_2d_ssim']:.3f}).", ""]
   targets = [

@@ -110,10 +110,10 @@ def _deepest_neighbour(depth, image):
   """(depth [H, W], colour [H, W, 3]) of the deepest valid pixel of each pixel's 3x3
   neighbourhood (itself included; invalid depths, non-finite or <= 0, never win)."""
   h, w = depth.shape
-  valid = jnp.isfinite(depth) & (depth > 0)
-  d = jnp.pad(jnp.where(valid, depth, -jnp.inf), 1, constant_values=-jnp.inf)
+  best_d = jnp.where(jnp.isfinite(depth) & (depth > 0), depth, -jnp.inf)
+  best_c = image
+  d = jnp.pad(best_d, 1, constant_values=-jnp.inf)
   c = jnp.pad(image, ((1, 1), (1, 1), (0, 0)))
-  best_d, best_c = jnp.where(valid, depth, -jnp.inf), image
   for dy in (-1, 0, 1):
     for dx in (-1, 0, 1):
       if dy == dx == 0:

@@ -100,6 +100,12 @@ def synthetic_seeds(data_cfg) -> list[int]:
   return list(range(first, first + int(data_cfg.synthetic_count)))
 
 
+def _requested(data_cfg, default) -> list[str]:
+  """`data.scenes` (comma list) or else `default`, first `num_scenes`."""
+  out = [s.strip() for s in str(data_cfg.scenes).split(",") if s.strip()] or list(default)
+  return out[:int(data_cfg.num_scenes)] if int(data_cfg.num_scenes) > 0 else out
+
+
 def select_scenes(root: str, data_cfg) -> list[str]:
   """The scenes of `root` named by `data.scenes` (comma list; '' = all), first `num_scenes`.
 
@@ -116,10 +122,7 @@ def select_scenes(root: str, data_cfg) -> list[str]:
   if missing:
     raise UserError(f"scene(s) {', '.join(missing)} not in {root} (input/{{scene}}_4.jpg); "
                     f"it has {', '.join(available)}")
-  out = wanted or (seeds if synthetic else available)
-  if int(data_cfg.num_scenes) > 0:
-    out = out[:int(data_cfg.num_scenes)]
-  return out
+  return _requested(data_cfg, seeds if synthetic else available)
 
 
 def check_dataset(root: str, scenes, angles, *, captions: bool) -> tuple[int, int]:
@@ -469,11 +472,8 @@ def dataset_root(config, workdir: str, index: int = 0, num: int = 1) -> str:
     return d.root
   root = d.root or os.path.join(workdir, "suite")
   seeds = synthetic_seeds(d)
-  wanted = [s.strip() for s in str(d.scenes).split(",") if s.strip()] or [str(s) for s in seeds]
-  if int(d.num_scenes) > 0:
-    wanted = wanted[:int(d.num_scenes)]
   have = set(replica.scenes(root))
-  mine = set(shard(wanted, index, num))
+  mine = set(shard(_requested(d, [str(s) for s in seeds]), index, num))
   missing = [s for s in seeds if str(s) in mine and str(s) not in have]
   if missing:
     print(f"writing {len(missing)} synthetic scene(s) to {root} "
