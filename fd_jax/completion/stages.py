@@ -31,6 +31,7 @@ import numpy as np
 
 from fd_jax import backends
 from fd_jax.completion import align
+from fd_jax.completion import colour_fit
 from fd_jax.completion import flash3d_checkpoint
 from fd_jax.completion import masking
 from fd_jax.completion import merge
@@ -138,7 +139,8 @@ def initial_scene(config, view, predict, depth_backend=None):
 
   I0's depth: with `depth.input_backend=model` the depth backend's estimate (made from
   the config when `depth_backend` is None), else the given / ground-truth depth, else
-  (`constant`) a plane at `depth.constant`.
+  (`constant`) a plane at `depth.constant`. With `r0_fit.iters` > 0 its colours are then
+  fitted to I0 between pixel centres (`fd_jax.completion.colour_fit`).
   """
   if config.depth.input_backend == "model":
     if depth_backend is None:
@@ -148,7 +150,10 @@ def initial_scene(config, view, predict, depth_backend=None):
     depth0 = view.depth
   if depth0 is None:
     depth0 = backends.ConstantDepth(config.depth.constant)(view.image)
-  return merge.to_world(predict(view.image, depth0, view.camera), view.camera), depth0
+  scene = merge.to_world(predict(view.image, depth0, view.camera), view.camera)
+  scene, _ = colour_fit.fit_colours(scene, view.camera, view.image,
+                                    colour_fit.from_config(config))
+  return scene, depth0
 
 
 def start(config, view, scene0, *, capacity: int) -> RunState:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from fd_jax import backends
+from fd_jax.completion import colour_fit
 from fd_jax.completion import hosts as hosts_lib
 from fd_jax.completion import optimise
 from fd_jax.completion import outputs
@@ -27,6 +28,7 @@ def validate_config(config, hosts: hosts_lib.Hosts | None = None) -> None:
     if kind not in given:
       backends.check_name(kind, config[kind].backend)
   optimise.check_config(config.optimise)
+  colour_fit.check_config(config.r0_fit)
   if config.optimise.geometry not in ("auto", "on", "off"):
     raise UserError(f"optimise.geometry {config.optimise.geometry!r} is unknown; use auto, on "
                     "or off")

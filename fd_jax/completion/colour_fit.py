@@ -1,0 +1,142 @@
+"""R0's colours fitted to I0 between pixel centres (a supersampled deconvolution).
+
+Why. A per-pixel predictor gives each Gaussian its pixel's colour. At I0's own camera a
+pixel centre sees its Gaussian and a little of its neighbours; between centres, which a
+moved camera samples everywhere, it sees a depth-ordered blend of nearby Gaussians: a
+coarser reconstruction of the image than bilinear interpolation. The exact 2D baseline
+`warp_depth_2d` (a normalised tent splat, i.e. bilinear interpolation of I0) scored
+2.3-3.0 dB above R0 on the pixels both show, in the interior of surfaces, not at their
+edges (docs/results.md "R0's colour fit").
+
+What. The Gaussians' geometry and opacities stay; their colours (the SH DC term; higher
+bands untouched) are the least-squares solution of
+
+  |render(scene, camera) - I0|^2 + |render(scene, camera_s) - up_s(I0)|^2
+
+where camera_s is I0's camera at `supersample` x the resolution (`camera.resize`) and
+up_s(I0) is I0 bilinearly upsampled to it (OpenCV INTER_LINEAR: pixel-centre aligned like
+`camera.resize`). Both terms are means over their pixels. The render is affine in the
+colours, so this is a linear least-squares problem; Adam on it converges in a few tens of
+steps from the predicted colours (a good start: they are I0). The first term keeps the
+render at I0 exact, the second makes the reconstruction between centres the bilinear one,
+as far as depth-ordered Gaussians can.
+
+Shapes: image [H, W, 3] float32 in [0, 1]; the scene in world coordinates (`camera`'s
+viewmat maps it to I0's camera); returns the scene with `sh[:, 0]` replaced and the
+per-step losses [iters] (numpy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from fd_jax.errors import UserError
+from fd_jax.splatting import camera as camera_lib
+from fd_jax.splatting import gaussians as gs
+from fd_jax.splatting import rasterizer
+
+__all__ = ["ColourFit", "from_config", "check_config", "fit_colours"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ColourFit:
+  """Plain, hashable settings (config.r0_fit plus config.render's)."""
+
+  iters: int  # Adam steps; 0 = off
+  supersample: int  # integer factor >= 2 of the second term's resolution
+  lr: float  # Adam learning rate of the SH DC coefficients
+  eps2d: float
+  tile_size: int
+  background: tuple
+  capacity_margin: float = 1.5
+
+
+def check_config(fit_cfg) -> None:
+  """`config.r0_fit`, checked before any work (one-line UserErrors)."""
+  iters, ss, lr = fit_cfg.iters, fit_cfg.supersample, fit_cfg.lr
+  if isinstance(iters, bool) or not isinstance(iters, int) or iters < 0:
+    raise UserError(f"r0_fit.iters={iters!r} must be an integer >= 0 (0 turns the fit off)")
+  if isinstance(ss, bool) or not isinstance(ss, int) or ss < 2:
+    raise UserError(f"r0_fit.supersample={ss!r} must be an integer >= 2 (the factor of "
+                    "the resolution the reconstruction between pixel centres is fitted at)")
+  if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
+    raise UserError(f"r0_fit.lr={lr!r} must be a positive number")
+
+
+def from_config(config) -> ColourFit:
+  return ColourFit(iters=int(config.r0_fit.iters), supersample=int(config.r0_fit.supersample),
+                   lr=float(config.r0_fit.lr), eps2d=float(config.render.eps2d),
+                   tile_size=int(config.render.tile_size),
+                   background=tuple(float(b) for b in config.render.background),
+                   capacity_margin=float(config.render.capacity_margin))
+
+
+def _targets(image: np.ndarray, camera: camera_lib.Camera, s: int):
+  h, w = image.shape[:2]
+  up = cv2.resize(image, (w * s, h * s), interpolation=cv2.INTER_LINEAR)
+  return [(camera, image), (camera_lib.resize(camera, w * s, h * s), up)]
+
+
+def fit_colours(scene: gs.GaussianScene, camera: camera_lib.Camera, image,
+                settings: ColourFit) -> tuple[gs.GaussianScene, np.ndarray]:
+  """The scene with its DC colours fitted (module docstring) and the loss of every step."""
+  image = np.asarray(image, np.float32)
+  if image.shape != (camera.height, camera.width, 3):
+    raise ValueError(f"image {image.shape} does not match the {camera.width}x{camera.height} "
+                     "camera")
+  if settings.iters <= 0:
+    return scene, np.zeros((0,), np.float32)
+  targets = _targets(image, camera, settings.supersample)
+  means, quats, scales, opacities, _ = gs.activated(scene)
+  caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
+                                   width=c.width, height=c.height,
+                                   tile_size=settings.tile_size, eps2d=settings.eps2d,
+                                   margin=settings.capacity_margin)
+          for c, _ in targets]
+  step = _step(settings, tuple((c.width, c.height) for c, _ in targets), tuple(caps))
+  optimiser = optax.adam(settings.lr)
+  dc = scene.sh[:, :1]
+  state = optimiser.init(dc)
+  views = [(jnp.asarray(c.viewmat), jnp.asarray(c.K), jnp.asarray(t)) for c, t in targets]
+  losses = []
+  for _ in range(settings.iters):
+    dc, state, loss = step(scene, dc, state, views)
+    losses.append(loss)
+  return (dataclasses.replace(scene, sh=scene.sh.at[:, :1].set(dc)),
+          np.asarray(jax.device_get(losses), np.float32))
+
+
+@functools.lru_cache(maxsize=8)
+def _step(settings: ColourFit, sizes, caps):
+  """One jitted Adam step on the DC coefficients, per settings, image sizes and capacities."""
+  optimiser = optax.adam(settings.lr)
+  background = jnp.asarray(settings.background, jnp.float32)
+
+  def loss_fn(dc, scene, views):
+    sh = scene.sh.at[:, :1].set(dc)
+    means, quats, scales, opacities, _ = gs.activated(scene)
+    total = 0.0
+    for (w, h), cap, (viewmat, k, target) in zip(sizes, caps, views):
+      out = rasterizer.rasterize(means, quats, scales, opacities, sh, viewmat, k,
+                                 width=w, height=h, sh_degree=scene.sh_degree,
+                                 background=background, tile_size=settings.tile_size,
+                                 eps2d=settings.eps2d, tile_capacity=cap.tile_capacity,
+                                 max_intersections=cap.max_intersections,
+                                 max_visible=cap.max_visible)
+      total = total + jnp.mean(jnp.square(out.rgb - target))
+    return total
+
+  @jax.jit
+  def step(scene, dc, state, views):
+    loss, grad = jax.value_and_grad(loss_fn)(dc, scene, views)
+    updates, state = optimiser.update(grad, state, dc)
+    return optax.apply_updates(dc, updates), state, loss
+
+  return step
