@@ -127,5 +127,7 @@ def test_convert_motorcycle_and_bench_slips(tmp_path):
       (["--size=big"], "--size is WxH"),
       (["--size=16x16"], "both sides >= 32 px"),
       (["--angles=0,10"], "yaw 0 is always the last column"),
+      (["--moves=forward"], "--moves comma-separated MOVE:METRES"),
+      (["--moves=sideways:0.3"], "unknown move 'sideways'"),
   ], cwd=str(tmp_path))
   assert os.listdir(tmp_path) == []

@@ -119,3 +119,17 @@ def test_initial_scene_fits_by_default_and_not_when_off():
   raw, _ = stages.initial_scene(c, view, stages.make_predictor(c))
   np.testing.assert_array_equal(np.asarray(fitted.means), np.asarray(raw.means))
   assert _psnr(fitted, cam, image) > _psnr(raw, cam, image) + 3.0
+
+
+def test_the_same_inputs_are_fitted_once_per_process():
+  cam, image, scene = _setup()
+  first = colour_fit.fit_colours(scene, cam, image, _settings(iters=3))
+  assert colour_fit.fit_colours(scene, cam, image, _settings(iters=3)) is first
+  again = colour_fit.fit_colours(scene, cam, image, _settings(iters=3), memo=False)
+  assert again is not first
+  np.testing.assert_allclose(np.asarray(again[0].sh), np.asarray(first[0].sh), atol=1e-6)
+  # Any other input is another fit: the image, the settings.
+  other = colour_fit.fit_colours(scene, cam, image[::-1].copy(), _settings(iters=3))
+  assert float(jnp.abs(other[0].sh - first[0].sh).max()) > 1e-3
+  assert colour_fit.fit_colours(scene, cam, image, _settings(iters=4))[1].shape == (4,)
+  assert len(colour_fit._MEMO) <= colour_fit.MEMO_SIZE  # pylint: disable=protected-access

@@ -24,12 +24,19 @@ as far as depth-ordered Gaussians can.
 Shapes: image [H, W, 3] float32 in [0, 1]; the scene in world coordinates (`camera`'s
 viewmat maps it to I0's camera); returns the scene with `sh[:, 0]` replaced and the
 per-step losses [iters] (numpy).
+
+The fit is a pure function of its inputs, and the evaluation completes one room along
+several paths, each run starting from the same R0: the last `MEMO_SIZE` results are kept
+per process, keyed by a digest of every input (the scene's leaves, the camera, the image,
+the settings), so those runs pay for one fit (`fit_colours(..., memo=False)` skips it).
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
+import hashlib
 
 import cv2
 import jax
@@ -84,8 +91,24 @@ def _targets(image: np.ndarray, camera: camera_lib.Camera, s: int):
   return [(camera, image), (camera_lib.resize(camera, w * s, h * s), up)]
 
 
+MEMO_SIZE = 2
+_MEMO: collections.OrderedDict = collections.OrderedDict()  # digest -> (scene, losses)
+
+
+def _digest(scene: gs.GaussianScene, camera: camera_lib.Camera, image: np.ndarray,
+            settings: ColourFit) -> bytes:
+  h = hashlib.blake2b(digest_size=20)
+  h.update(repr((settings, scene.sh_degree, int(camera.width), int(camera.height))).encode())
+  for leaf in (scene.means, scene.quats, scene.log_scales, scene.opacity_logits, scene.sh,
+               scene.valid, camera.viewmat, camera.fx, camera.fy, camera.cx, camera.cy, image):
+    a = np.ascontiguousarray(np.asarray(leaf))
+    h.update(repr((a.dtype.str, a.shape)).encode())
+    h.update(a.tobytes())
+  return h.digest()
+
+
 def fit_colours(scene: gs.GaussianScene, camera: camera_lib.Camera, image,
-                settings: ColourFit) -> tuple[gs.GaussianScene, np.ndarray]:
+                settings: ColourFit, *, memo: bool = True) -> tuple[gs.GaussianScene, np.ndarray]:
   """The scene with its DC colours fitted (module docstring) and the loss of every step."""
   image = np.asarray(image, np.float32)
   if image.shape != (camera.height, camera.width, 3):
@@ -93,6 +116,19 @@ def fit_colours(scene: gs.GaussianScene, camera: camera_lib.Camera, image,
                      "camera")
   if settings.iters <= 0:
     return scene, np.zeros((0,), np.float32)
+  key = _digest(scene, camera, image, settings) if memo else None
+  if key in _MEMO:
+    _MEMO.move_to_end(key)
+    return _MEMO[key]
+  result = _fit(scene, camera, image, settings)
+  if key is not None:
+    _MEMO[key] = result
+    while len(_MEMO) > MEMO_SIZE:
+      _MEMO.popitem(last=False)
+  return result
+
+
+def _fit(scene, camera, image, settings):
   targets = _targets(image, camera, settings.supersample)
   means, quats, scales, opacities, _ = gs.activated(scene)
   caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
