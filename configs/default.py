@@ -171,14 +171,15 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.depth.dtype = "auto"  # auto (float16 on cuda, float32 on cpu), float32, float16, bfloat16.
   c.depth.device = "auto"  # auto (cuda if available), cpu, cuda, cuda:N.
 
-  # R0's colours fitted so that its render reproduces I0 between pixel centres (bilinear
-  # interpolation, fitted at `supersample` x I0's resolution) and at them: a least-squares
+  # R0's colours fitted so that its render reproduces I0 at its pixel centres and, between
+  # them, I0's `interpolation` (fitted at `supersample` x I0's resolution): a least-squares
   # deconvolution of the per-pixel colours, geometry untouched (fd_jax.completion.colour_fit).
   # Moved views sample R0 between centres everywhere; on the synthetic suite this lifts
   # R0 by 1-2 dB where I0 saw (docs/results.md "R0's colour fit"). iters 0 = off.
   c.r0_fit = ml_collections.ConfigDict()
   c.r0_fit.iters = 30
   c.r0_fit.supersample = 2
+  c.r0_fit.interpolation = "cubic"  # of the upsampled target: cubic or linear.
   c.r0_fit.lr = 2e-2  # Adam rate of the SH DC coefficients (as optimise.lr_sh).
 
   c.optimise = ml_collections.ConfigDict()

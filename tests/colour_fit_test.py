@@ -40,7 +40,8 @@ def _setup(sh_degree=0):
 
 
 def _settings(iters=30, supersample=2):
-  return colour_fit.ColourFit(iters=iters, supersample=supersample, lr=2e-2, eps2d=0.1,
+  return colour_fit.ColourFit(iters=iters, supersample=supersample, interpolation="cubic",
+                              lr=2e-2, eps2d=0.1,
                               tile_size=4, background=(0.0, 0.0, 0.0))
 
 
@@ -61,6 +62,11 @@ def test_the_fit_brings_views_between_pixel_centres_closer_to_the_truth():
     assert after > before + 2.0, (shift, before, after)
   # ... and the render at I0 itself closer to I0.
   assert _psnr(fitted, cam, image) > _psnr(scene, cam, image) + 3.0
+  # Bicubic is the better interpolant of this smooth texture, and the fit follows it.
+  linear, _ = colour_fit.fit_colours(
+      scene, cam, image, dataclasses.replace(_settings(), interpolation="linear"))
+  moved = camera.translate(cam, jnp.array([0.5 * Z / F, 0.0, 0.0]))
+  assert _psnr(fitted, moved, _plane(0.5)) > _psnr(linear, moved, _plane(0.5)) + 1.0
 
 
 @pytest.mark.parametrize("sh_degree", [0, 1])
@@ -91,6 +97,8 @@ def test_an_image_of_another_size_is_an_error():
     ("iters", -1, r"r0_fit.iters=-1 must be an integer >= 0"),
     ("supersample", 1, r"r0_fit.supersample=1 must be an integer >= 2"),
     ("lr", 0.0, r"r0_fit.lr=0.0 must be a positive number"),
+    ("interpolation", "nearest", r"r0_fit.interpolation='nearest' is unknown; use cubic or "
+     r"linear"),
 ])
 def test_bad_settings_are_user_errors(field, bad, message):
   from configs import default  # pylint: disable=g-import-not-at-top

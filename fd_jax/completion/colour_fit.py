@@ -14,12 +14,16 @@ bands untouched) are the least-squares solution of
   |render(scene, camera) - I0|^2 + |render(scene, camera_s) - up_s(I0)|^2
 
 where camera_s is I0's camera at `supersample` x the resolution (`camera.resize`) and
-up_s(I0) is I0 bilinearly upsampled to it (OpenCV INTER_LINEAR: pixel-centre aligned like
-`camera.resize`). Both terms are means over their pixels. The render is affine in the
-colours, so this is a linear least-squares problem; Adam on it converges in a few tens of
-steps from the predicted colours (a good start: they are I0). The first term keeps the
-render at I0 exact, the second makes the reconstruction between centres the bilinear one,
-as far as depth-ordered Gaussians can.
+up_s(I0) is I0 upsampled to it by `interpolation` (OpenCV's bicubic by default, clipped
+to [0, 1], or bilinear; both pixel-centre aligned like `camera.resize`). Both terms are
+means over their pixels. The render is affine in the colours, so this is a linear
+least-squares problem; Adam on it converges in a few tens of steps from the predicted
+colours (a good start: they are I0). The first term keeps the render at I0 exact, the
+second makes the reconstruction between centres the bicubic one, as far as depth-ordered
+Gaussians can. Bicubic rather than bilinear because it is the better reconstruction of a
+photograph (the bicubic homography warp is 2.4-2.6 dB above the bilinear one on the
+synthetic rooms, `benchmarks/seen_region_bench.py`), and R0 can follow it: on the path
+suite's shared pixels the bicubic target gives 0.2-0.55 dB more than the bilinear one.
 
 Shapes: image [H, W, 3] float32 in [0, 1]; the scene in world coordinates (`camera`'s
 viewmat maps it to I0's camera); returns the scene with `sh[:, 0]` replaced and the
@@ -49,7 +53,7 @@ from fd_jax.splatting import camera as camera_lib
 from fd_jax.splatting import gaussians as gs
 from fd_jax.splatting import rasterizer
 
-__all__ = ["ColourFit", "from_config", "check_config", "fit_colours"]
+__all__ = ["ColourFit", "INTERPOLATIONS", "from_config", "check_config", "fit_colours"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,11 +62,15 @@ class ColourFit:
 
   iters: int  # Adam steps; 0 = off
   supersample: int  # integer factor >= 2 of the second term's resolution
+  interpolation: str  # of the upsampled target: "cubic" or "linear" (INTERPOLATIONS)
   lr: float  # Adam learning rate of the SH DC coefficients
   eps2d: float
   tile_size: int
   background: tuple
   capacity_margin: float = 1.5
+
+
+INTERPOLATIONS = {"cubic": cv2.INTER_CUBIC, "linear": cv2.INTER_LINEAR}
 
 
 def check_config(fit_cfg) -> None:
@@ -75,20 +83,23 @@ def check_config(fit_cfg) -> None:
                     "the resolution the reconstruction between pixel centres is fitted at)")
   if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
     raise UserError(f"r0_fit.lr={lr!r} must be a positive number")
+  if fit_cfg.interpolation not in INTERPOLATIONS:
+    raise UserError(f"r0_fit.interpolation={fit_cfg.interpolation!r} is unknown; use "
+                    f"{' or '.join(INTERPOLATIONS)}")
 
 
 def from_config(config) -> ColourFit:
   return ColourFit(iters=int(config.r0_fit.iters), supersample=int(config.r0_fit.supersample),
-                   lr=float(config.r0_fit.lr), eps2d=float(config.render.eps2d),
+                   interpolation=str(config.r0_fit.interpolation), lr=float(config.r0_fit.lr), eps2d=float(config.render.eps2d),
                    tile_size=int(config.render.tile_size),
                    background=tuple(float(b) for b in config.render.background),
                    capacity_margin=float(config.render.capacity_margin))
 
 
-def _targets(image: np.ndarray, camera: camera_lib.Camera, s: int):
+def _targets(image: np.ndarray, camera: camera_lib.Camera, s: int, interpolation: str):
   h, w = image.shape[:2]
-  up = cv2.resize(image, (w * s, h * s), interpolation=cv2.INTER_LINEAR)
-  return [(camera, image), (camera_lib.resize(camera, w * s, h * s), up)]
+  up = cv2.resize(image, (w * s, h * s), interpolation=INTERPOLATIONS[interpolation])
+  return [(camera, image), (camera_lib.resize(camera, w * s, h * s), np.clip(up, 0.0, 1.0))]
 
 
 MEMO_SIZE = 2
@@ -129,7 +140,10 @@ def fit_colours(scene: gs.GaussianScene, camera: camera_lib.Camera, image,
 
 
 def _fit(scene, camera, image, settings):
-  targets = _targets(image, camera, settings.supersample)
+  if settings.interpolation not in INTERPOLATIONS:
+    raise ValueError(f"interpolation {settings.interpolation!r} is not one of "
+                     f"{sorted(INTERPOLATIONS)}")
+  targets = _targets(image, camera, settings.supersample, settings.interpolation)
   means, quats, scales, opacities, _ = gs.activated(scene)
   caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
                                    width=c.width, height=c.height,
