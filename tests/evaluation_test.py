@@ -320,11 +320,12 @@ def test_baselines_on_a_tiny_scene(tiny):
     assert np.isfinite(r["psnr"]) and -1 <= r["ssim"] <= 1 and r["clip"] is None
   assert (recs["warp_inpaint_2d"]["angles"]["-30"]["psnr_hole"]
           > recs["r0_only"]["angles"]["-30"]["psnr_hole"] + 3)
-  # The exact warp of I0 at the ground truth's resolution beats splatting a 64x36 copy
-  # (by 0.4 dB at -30 with the two-layer R0, 0.5+ with the old one-layer R0).
+  # The exact warp of I0 at the ground truth's resolution is never below splatting a 64x36
+  # copy: +0.03 / +0.43 dB at -30 / +20 with R0's colour fit (r0_fit; 0.4 dB at -30 before
+  # it, 0.5+ with the old one-layer R0).
   for a in ("-30", "+20"):
     assert recs["warp_homography"]["angles"][a]["psnr"] > recs["warp_inpaint_2d"]["angles"][a][
-        "psnr"] + 0.2
+        "psnr"] - 0.1
   assert recs["r0_only"]["label"] == "R0 only (geometric)"  # which predictor made R0
   assert recs["warp_inpaint_2d"]["label"] == "warp_inpaint_2d"
   assert recs["r0_only"]["caption"] == json.loads(
@@ -338,9 +339,11 @@ def test_baselines_on_a_tiny_scene(tiny):
 
 def test_methods_of_one_config_share_r0_and_its_renders(tiny):
   # r0_only, warp_inpaint_2d, warp_homography and warp_depth_2d run one config: one
-  # prediction of R0, rendered once per view for their holes (`noisy` has its own config).
+  # prediction of R0, rendered once per view for their holes. `noisy` has its own config,
+  # which differs in its inpainter only: its R0 is the same fitted scene (colour_fit's
+  # memo returns the object it made), so its renders are served from memory too.
   (renderer,) = tiny["evaluator"]._renderers.values()  # pylint: disable=protected-access
-  assert renderer.memo_hits == 3 * len(TINY_ANGLES)
+  assert renderer.memo_hits == 4 * len(TINY_ANGLES)
 
 
 def test_records_carry_consistency_of_consecutive_views_in_angle_order(tiny):
@@ -402,9 +405,11 @@ def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
     got[k] = float(metrics.psnr(_result(tiny, "warp_depth_2d", a), reference, seen))
     splat = float(metrics.psnr(_result(tiny, "warp_inpaint_2d", a), reference, seen))
     # Measured 28.7-30.9 dB (a tent splat, i.e. bilinear, against a bicubic warp of the
-    # same 120x68 image); R0's splat of the 64x36 copy 25.2-26.1 dB.
+    # same 120x68 image); R0's splat of the 64x36 copy 27.3-28.2 dB with its colour fit
+    # (r0_fit; 25.2-26.1 dB without).
     assert got[k] > 27.5, (k, got)
-    assert got[k] > splat + 2.5, k
+    assert splat > 27.0, (k, splat)
+    assert got[k] > splat + 0.5, k
     # Against the truth: 0.45 dB below to 0.11 dB above warp_homography (the working copy
     # warped instead: 0.03-0.44 dB below).
     assert (recs["warp_homography"]["angles"][k]["psnr"] - 0.6
