@@ -180,6 +180,10 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.r0_fit.iters = 30
   c.r0_fit.supersample = 2
   c.r0_fit.interpolation = "cubic"  # of the upsampled target: cubic or linear.
+  # > 0: the supersampled view is two, yawed by +- this. Gaussians of a plane facing I0
+  # tie in depth there, and one view fits their colours to one tie order (then a yaw one
+  # way gains, the other way less); 1.0 balances them for 60 % more fit time.
+  c.r0_fit.turn_deg = 0.0
   c.r0_fit.lr = 2e-2  # Adam rate of the SH DC coefficients (as optimise.lr_sh).
 
   c.optimise = ml_collections.ConfigDict()

@@ -39,8 +39,9 @@ def _setup(sh_degree=0):
   return cam, image, merge.to_world(p(image, depth, cam), cam)
 
 
-def _settings(iters=30, supersample=2):
+def _settings(iters=30, supersample=2, turn_deg=0.0):
   return colour_fit.ColourFit(iters=iters, supersample=supersample, interpolation="cubic",
+                              turn_deg=turn_deg,
                               lr=2e-2, eps2d=0.1,
                               tile_size=4, background=(0.0, 0.0, 0.0))
 
@@ -97,6 +98,7 @@ def test_an_image_of_another_size_is_an_error():
     ("iters", -1, r"r0_fit.iters=-1 must be an integer >= 0"),
     ("supersample", 1, r"r0_fit.supersample=1 must be an integer >= 2"),
     ("lr", 0.0, r"r0_fit.lr=0.0 must be a positive number"),
+    ("turn_deg", -1.0, r"r0_fit.turn_deg=-1.0 must be a number of degrees in \[0, 10\]"),
     ("interpolation", "nearest", r"r0_fit.interpolation='nearest' is unknown; use cubic or "
      r"linear"),
 ])
@@ -141,3 +143,33 @@ def test_the_same_inputs_are_fitted_once_per_process():
   assert float(jnp.abs(other[0].sh - first[0].sh).max()) > 1e-3
   assert colour_fit.fit_colours(scene, cam, image, _settings(iters=4))[1].shape == (4,)
   assert len(colour_fit._MEMO) <= colour_fit.MEMO_SIZE  # pylint: disable=protected-access
+
+
+def _rotated_truth(cam, dst):
+  """The texture plane seen from `dst` (I0's camera rotated), and where it lies 4 px inside
+  I0's frame."""
+  v, u = np.meshgrid(np.arange(H) + 0.5, np.arange(W) + 0.5, indexing="ij")
+  k = np.asarray(cam.K, np.float64)
+  rays = np.stack([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], np.ones_like(u)], -1)
+  d = rays @ np.asarray(dst.viewmat, np.float64)[:3, :3]  # into I0's frame (R^T d)
+  x = k[0, 0] * d[..., 0] / d[..., 2] + k[0, 2]
+  y = k[1, 1] * d[..., 1] / d[..., 2] + k[1, 2]
+  return _texture(x, y), (x > 4) & (x < W - 4) & (y > 4) & (y < H - 4)
+
+
+def test_turned_views_fit_the_tie_order_both_ways():
+  """A plane facing I0: its Gaussians tie in depth, and colours fitted at I0's camera suit
+  one yaw direction (measured 29.3 dB at +5 against 25.9 at -5); two views yawed by +-1
+  degree balance them (27.5 / 27.9)."""
+  cam, image, scene = _setup()
+  psnr = {}
+  for turn in (0.0, 1.0):
+    fitted, _ = colour_fit.fit_colours(scene, cam, image, _settings(turn_deg=turn))
+    for a in (-5.0, 5.0):
+      dst = camera.rotate_yaw(cam, a)
+      truth, inside = _rotated_truth(cam, dst)
+      rgb = np.asarray(rasterizer.render(fitted, dst, eps2d=0.1, tile_size=4).rgb)
+      psnr[turn, a] = float(metrics.psnr(rgb, truth, inside))
+  assert abs(psnr[0.0, 5.0] - psnr[0.0, -5.0]) > 2.0, psnr
+  assert abs(psnr[1.0, 5.0] - psnr[1.0, -5.0]) < 1.0, psnr
+  assert min(psnr[1.0, 5.0], psnr[1.0, -5.0]) > min(psnr[0.0, 5.0], psnr[0.0, -5.0]) + 1.0

@@ -25,6 +25,14 @@ photograph (the bicubic homography warp is 2.4-2.6 dB above the bilinear one on 
 synthetic rooms, `benchmarks/seen_region_bench.py`), and R0 can follow it: on the path
 suite's shared pixels the bicubic target gives 0.2-0.55 dB more than the bilinear one.
 
+Tie order. On a plane facing I0 the Gaussians tie in depth at I0's camera, and the
+rasterizer's sort breaks the tie one fixed way; colours fitted there are fitted to that
+order, and a rotation one way keeps it while the other way reverses it (measured: yaw +20
+gains 1.4 dB, yaw -20 0.4). With `turn_deg` > 0 the supersampled term is two views yawed by
++-turn_deg (I0 warped to each by the rotation's exact homography), which set the horizontal
+order both ways, for 60 % more time (docs/results.md "R0's colour fit"). Off by default:
+found after the benchmarks of the default were measured, so not in them.
+
 Shapes: image [H, W, 3] float32 in [0, 1]; the scene in world coordinates (`camera`'s
 viewmat maps it to I0's camera); returns the scene with `sh[:, 0]` replaced and the
 per-step losses [iters] (numpy).
@@ -48,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from fd_jax.completion import reproject
 from fd_jax.errors import UserError
 from fd_jax.splatting import camera as camera_lib
 from fd_jax.splatting import gaussians as gs
@@ -63,6 +72,7 @@ class ColourFit:
   iters: int  # Adam steps; 0 = off
   supersample: int  # integer factor >= 2 of the second term's resolution
   interpolation: str  # of the upsampled target: "cubic" or "linear" (INTERPOLATIONS)
+  turn_deg: float  # two supersampled views yawed by +- this (0: one view, not turned)
   lr: float  # Adam learning rate of the SH DC coefficients
   eps2d: float
   tile_size: int
@@ -83,23 +93,46 @@ def check_config(fit_cfg) -> None:
                     "the resolution the reconstruction between pixel centres is fitted at)")
   if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
     raise UserError(f"r0_fit.lr={lr!r} must be a positive number")
+  turn = fit_cfg.turn_deg
+  if isinstance(turn, bool) or not isinstance(turn, (int, float)) or not 0 <= turn <= 10:
+    raise UserError(f"r0_fit.turn_deg={turn!r} must be a number of degrees in [0, 10] (the "
+                    "turn of the supersampled views; 0 = one view, not turned)")
   if fit_cfg.interpolation not in INTERPOLATIONS:
     raise UserError(f"r0_fit.interpolation={fit_cfg.interpolation!r} is unknown; use "
                     f"{' or '.join(INTERPOLATIONS)}")
 
 
 def from_config(config) -> ColourFit:
-  return ColourFit(iters=int(config.r0_fit.iters), supersample=int(config.r0_fit.supersample),
-                   interpolation=str(config.r0_fit.interpolation), lr=float(config.r0_fit.lr), eps2d=float(config.render.eps2d),
-                   tile_size=int(config.render.tile_size),
+  """The fit of `config.r0_fit`, rendered as `config.render` renders."""
+  fit = config.r0_fit
+  return ColourFit(iters=int(fit.iters), supersample=int(fit.supersample),
+                   interpolation=str(fit.interpolation), turn_deg=float(fit.turn_deg),
+                   lr=float(fit.lr),
+                   eps2d=float(config.render.eps2d), tile_size=int(config.render.tile_size),
                    background=tuple(float(b) for b in config.render.background),
                    capacity_margin=float(config.render.capacity_margin))
 
 
-def _targets(image: np.ndarray, camera: camera_lib.Camera, s: int, interpolation: str):
+def _targets(image: np.ndarray, camera: camera_lib.Camera, settings: "ColourFit"):
+  """[(camera, target image)]: I0 at its camera, then the supersampled camera (two, yawed
+  by +-turn_deg, when it is > 0) with I0 warped to it by the rotation's homography (exact:
+  the camera centre does not move) and `interpolation`, clipped to [0, 1]. Where a turned
+  view looks past I0's edge the target repeats the edge (BORDER_REPLICATE): it keeps R0's
+  edge Gaussians from fading into the background there (masking those pixels out
+  instead measured 0.4 dB lower at yaw +-20)."""
   h, w = image.shape[:2]
-  up = cv2.resize(image, (w * s, h * s), interpolation=INTERPOLATIONS[interpolation])
-  return [(camera, image), (camera_lib.resize(camera, w * s, h * s), np.clip(up, 0.0, 1.0))]
+  s = settings.supersample
+  big = camera_lib.resize(camera, w * s, h * s)
+  views = ([camera_lib.rotate_yaw(big, settings.turn_deg),
+            camera_lib.rotate_yaw(big, -settings.turn_deg)] if settings.turn_deg > 0 else [big])
+  out = [(camera, image)]
+  for view in views:
+    hom = reproject.rotation_homography(camera, view)
+    warped = cv2.warpPerspective(image, hom, (w * s, h * s),
+                                 flags=INTERPOLATIONS[settings.interpolation],
+                                 borderMode=cv2.BORDER_REPLICATE)
+    out.append((view, np.clip(warped, 0.0, 1.0)))
+  return out
 
 
 MEMO_SIZE = 2
@@ -120,7 +153,8 @@ def _digest(scene: gs.GaussianScene, camera: camera_lib.Camera, image: np.ndarra
 
 def fit_colours(scene: gs.GaussianScene, camera: camera_lib.Camera, image,
                 settings: ColourFit, *, memo: bool = True) -> tuple[gs.GaussianScene, np.ndarray]:
-  """The scene with its DC colours fitted (module docstring) and the loss of every step."""
+  """The scene with its DC colours fitted (module docstring) and the loss before each
+  step [iters]. `settings.iters` 0 returns the scene itself."""
   image = np.asarray(image, np.float32)
   if image.shape != (camera.height, camera.width, 3):
     raise ValueError(f"image {image.shape} does not match the {camera.width}x{camera.height} "
@@ -143,7 +177,7 @@ def _fit(scene, camera, image, settings):
   if settings.interpolation not in INTERPOLATIONS:
     raise ValueError(f"interpolation {settings.interpolation!r} is not one of "
                      f"{sorted(INTERPOLATIONS)}")
-  targets = _targets(image, camera, settings.supersample, settings.interpolation)
+  targets = _targets(image, camera, settings)
   means, quats, scales, opacities, _ = gs.activated(scene)
   caps = [rasterizer.plan_capacity(means, quats, scales, opacities, c.viewmat, c.K,
                                    width=c.width, height=c.height,
