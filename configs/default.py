@@ -62,7 +62,13 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.predictor.opacity = 0.99  # Opacity of every geometric Gaussian.
   c.predictor.sh_degree = 0  # SH degree of the predicted colours (0: view-independent).
   c.predictor.second_layer = True  # A second Gaussian behind each pixel.
-  c.predictor.second_layer_offset = 0.05  # Relative depth offset of the second layer.
+  # Relative depth offset of the second layer: just behind the first (hidden at I0's
+  # camera and in rotations), no deeper. A moved camera sees it between the front
+  # layer's pixel centres, where a layer 5 % deeper shows at the wrong parallax (several
+  # pixels toward the edges of a forward view) and its rendered depth fails
+  # reproject.rel_tol: forward 0.5 m 32.55 dB at 0.05, 34.00 at 0.01 (4 rooms;
+  # docs/results.md "The loop's fit"). Rotations do not depend on it.
+  c.predictor.second_layer_offset = 0.01
   c.predictor.second_layer_opacity = 0.99
   c.predictor.second_layer_scale_factor = 0.5  # Its footprint factor (0 = scale_factor).
   # On the near side of a depth edge (a 3x3 neighbour more than this much deeper) the
@@ -115,7 +121,8 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   c.mask.dilate_px = 2  # Grow the hole by this many pixels to avoid seams.
 
   # Observed pixels of a new view are taken from I0 re-projected through the rendered
-  # depth (bilinear, depth-consistent) instead of the scene's own render; see README.
+  # depth (bicubic where depth-consistent, else bilinear) instead of the scene's own
+  # render; see README.
   c.reproject = ml_collections.ConfigDict()
   c.reproject.enabled = True
   c.reproject.rel_tol = 0.02  # Relative depth agreement needed at all 4 samples.
@@ -188,27 +195,32 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
 
   c.optimise = ml_collections.ConfigDict()
   c.optimise.enabled = True  # Adam over all frames after each merge (the merge optimisation).
-  # Few iterations: R0 and every lifted view already reproduce their own frames (two
-  # layers per pixel), so the fit only evens out seams; measured on the synthetic suite
-  # at 300x170, 10 + 20 iterations gave +0.1-0.5 dB over none at 40x the run time
-  # (docs/results.md). Raise them for diffusion inpainters, whose fills disagree.
-  c.optimise.iters = 2  # Adam iterations after each merge.
+  # R0 and every lifted view already reproduce their own frames (two layers per pixel);
+  # a moved view's frame is I0 re-projected bicubically, which R0's splats reproduce
+  # less sharply, and 10 + 10 colour-only iterations on whole 600x340 frames pull the
+  # render toward it (4 rooms' forward path 0.25 / 0.5 m, second_layer_offset 0.05: 34.72
+  # / 31.98 dB at 2 + 2 with the geometry fitted, 35.38 / 32.55 at 10 + 10 without;
+  # 30 + 30 no better; docs/results.md "The loop's fit").
+  c.optimise.iters = 10  # Adam iterations after each merge.
   c.optimise.frames_per_iter = 2  # Frames sampled per iteration; 0 = all frames so far.
   c.optimise.always_newest = True  # The frame just merged is in every sampled batch.
-  c.optimise.final_iters = 2  # Extra iterations after the last merge (0 = none).
+  c.optimise.final_iters = 10  # Extra iterations after the last merge (0 = none).
   c.optimise.final_frames_per_iter = 2  # Frames per final iteration; 0 = all.
   # Each drawn frame larger than this many pixels is rendered and scored in a random
   # tile-aligned window of at most this many (a lifted frame's windows contain its
-  # hole's centre): patch training, for full-resolution photographs. 0 = whole frames.
-  c.optimise.crop_pixels = 100_000
+  # hole's centre): patch training, for full-resolution photographs (600x340 frames are
+  # whole: their half-frame windows cost 0.2 dB at forward 0.5 m). 0 = whole frames.
+  c.optimise.crop_pixels = 250_000
   # Render each drawn frame (or window) from the Gaussians that touch it only (the same
   # loss and gradients, less work on large scenes; fd_jax.completion.optimise).
   c.optimise.visible_only = True
-  # Means, rotations and scales are optimised too when I0's depth is a measurement (a
-  # file, a dataset's or the room's truth, a model's): auto. When it is a plane (no depth,
-  # pure rotations), the geometry is unobservable and fitting it only blurs R0: colours
-  # and opacities only (on real photographs +1-3 dB, docs/results.md). on / off force it.
-  c.optimise.geometry = "auto"
+  # Colours and opacities only (off), or also means, rotations and scales (on; auto: on
+  # when I0's depth is a measurement, off when it is a plane). With no depth (a plane,
+  # pure rotations) the geometry is unobservable and fitting it only blurs R0 (real
+  # photographs +1-3 dB off); with a measured depth it cost too wherever measured: the
+  # synthetic rooms' exact depth (forward path, 10 + 10 iterations: 34.41 / 31.86 dB on
+  # against 35.38 / 32.55 off) and the motorcycle's disparity (docs/results.md).
+  c.optimise.geometry = "off"
   c.optimise.lr_means = 1e-3  # Adam learning rates per parameter group:
   c.optimise.lr_quats = 1e-3
   c.optimise.lr_log_scales = 3e-3

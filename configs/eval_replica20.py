@@ -18,6 +18,14 @@ import configs
 from configs import default
 
 
+# warp_depth_2d's z-buffer blends the contributions within this relative depth of a
+# pixel's nearest one (`reproject.rel_tol` of its method; the pipeline's own value is for
+# its re-projection check): the best of 0.02-0.16 over the path protocol's five moves on
+# 20 rooms (docs/results.md "The loop's fit"; a splat's neighbours on a slanted floor
+# differ by more than 2 %). experiments/motorcycle_stereo.py's baseline uses it too.
+WARP_DEPTH_REL_TOL = 0.12
+
+
 def method(kind: str, **pipeline) -> ml_collections.ConfigDict:
   """An evaluation method: a `kind` (pipeline, r0_only, warp_inpaint_2d,
   warp_homography, warp_depth_2d) and overrides of the `pipeline` config as nested dicts, e.g.
@@ -57,7 +65,7 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   v.r0_only = method("r0_only")
   v.warp_inpaint_2d = method("warp_inpaint_2d")
   v.warp_homography = method("warp_homography")
-  v.warp_depth_2d = method("warp_depth_2d")
+  v.warp_depth_2d = method("warp_depth_2d", reproject=dict(rel_tol=WARP_DEPTH_REL_TOL))
   v.step5 = method("pipeline", schedule=dict(preset="outward5"))  # 5 degree increments
   v.no_optimise = method("pipeline", optimise=dict(enabled=False))  # merge without Adam
   v.no_align = method("pipeline", depth=dict(align=False))

@@ -32,6 +32,7 @@ from fd_jax import cli
 ROOT = cli.repo_root(__file__)
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
+from configs import eval_replica20
 from fd_jax import backends
 from fd_jax.completion import masking, pipeline, schedule
 from fd_jax.data import workdir as workdir_lib
@@ -138,7 +139,7 @@ def evaluate_completed(config, scale: float = 0.5):
   covered = np.asarray(r0.alpha) > float(cfg.mask.alpha_threshold)
   completed = np.clip(np.asarray(render(done.scene).rgb), 0.0, 1.0)
   warp = depth_warp.warp_depth_2d(left, filled, left_cam, right_cam,
-                                  rel_tol=float(cfg.reproject.rel_tol))
+                                  rel_tol=eval_replica20.WARP_DEPTH_REL_TOL)
   hole = np.asarray(masking.dilate(warp.hole, pixels=int(cfg.mask.dilate_px)))
   seen = ~hole
   reference = reference_mask(config, scale)

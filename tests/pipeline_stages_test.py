@@ -239,9 +239,11 @@ def test_initial_scene_depth_sources():
     c.depth.input_backend, c.depth.backend, c.depth.constant = "model", "constant", 2.5
   scene, depth0 = pipeline.initial_scene(c, view, predict)  # the backend's estimate wins
   np.testing.assert_array_equal(depth0, np.full(view.depth.shape, 2.5, np.float32))
-  n = depth0.size  # two layers: the sharp one on the depth, the wide one 5 % behind
+  n = depth0.size  # two layers: the sharp one on the depth, the wide one 1 % behind
   np.testing.assert_allclose(np.asarray(scene.means[:n, 2]), 2.5, rtol=1e-6)
-  np.testing.assert_allclose(np.asarray(scene.means[n:, 2]), 2.5 * 1.05, rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(scene.means[n:, 2]),
+                             2.5 * (1 + c.predictor.second_layer_offset), rtol=1e-6)
+  assert c.predictor.second_layer_offset == 0.01
   pipeline.validate_config(c)
   with c.unlocked():
     c.depth.backend = "rendered"
