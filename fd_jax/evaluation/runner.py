@@ -32,8 +32,8 @@ Method kinds (`Method.kind`):
   warp_depth_2d    I0 at its own resolution forward-warped through its depth (the
                    depth R0 was placed on, carried to that resolution by
                    `depth_warp.resample_depth`) with a z-buffer (`depth_warp.warp_depth_2d`,
-                   contributions within `reproject.rel_tol` blended), the hole dilated and
-                   inpainted likewise.
+                   contributions within `reproject.rel_tol` blended; the configs set
+                   0.12 for this method), the hole dilated and inpainted likewise.
 The 2D kinds seed the inpainter per angle from `seed` (fold_in of the angle's index).
 The hole of psnr_hole is where R0 does not cover the view (rendered alpha below
 `mask.alpha_threshold`), the same region for every method of a scene.
