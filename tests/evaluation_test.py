@@ -116,7 +116,13 @@ def test_a_method_cannot_take_the_tables_consistency_key():
 def test_warp_depth_2d_is_a_configured_method_of_both_configs():
   for c in (eval_replica20.get_config(), _eval_config()):
     m = evaluation.method_from_config("warp_depth_2d", c.variants.warp_depth_2d)
-    assert m == evaluation.Method("warp_depth_2d", "warp_depth_2d")
+    # Its own z-buffer tolerance (configs/eval_replica20.WARP_DEPTH_REL_TOL), not the
+    # pipeline's re-projection check.
+    assert m == evaluation.Method("warp_depth_2d", "warp_depth_2d",
+                                  (("reproject.rel_tol", eval_replica20.WARP_DEPTH_REL_TOL),))
+    assert eval_replica20.WARP_DEPTH_REL_TOL == 0.12
+    assert evaluation.apply_overrides(c.pipeline, m.overrides).reproject.rel_tol == 0.12
+    assert c.pipeline.reproject.rel_tol == 0.02
     assert "warp_depth_2d" not in c.methods.split(",")  # not in the default lists
     assert c.consistency.enabled and c.consistency.border_px == 15
 
@@ -405,10 +411,11 @@ def test_warp_depth_2d_matches_the_homography_warp_on_rotations(tiny):
     got[k] = float(metrics.psnr(_result(tiny, "warp_depth_2d", a), reference, seen))
     splat = float(metrics.psnr(_result(tiny, "warp_inpaint_2d", a), reference, seen))
     # Measured 28.7-30.9 dB (a tent splat, i.e. bilinear, against a bicubic warp of the
-    # same 120x68 image); R0's splat of the 64x36 copy 27.3-28.2 dB with its colour fit
-    # (r0_fit; 25.2-26.1 dB without).
+    # same 120x68 image); R0's splat of the 64x36 copy 26.6-27.6 dB with its colour fit
+    # (r0_fit; 25.2-26.1 dB without) and its second layer 1 % behind (27.3-28.2 at 5 %;
+    # docs/results.md "The loop's fit" has the trade-off on the suite's rooms).
     assert got[k] > 27.5, (k, got)
-    assert splat > 27.0, (k, splat)
+    assert splat > 26.3, (k, splat)
     assert got[k] > splat + 0.5, k
     # Against the truth: 0.45 dB below to 0.11 dB above warp_homography (the working copy
     # warped instead: 0.03-0.44 dB below).
