@@ -218,8 +218,9 @@ def get_config(variants: str | None = None) -> ml_collections.ConfigDict:
   # when I0's depth is a measurement, off when it is a plane). With no depth (a plane,
   # pure rotations) the geometry is unobservable and fitting it only blurs R0 (real
   # photographs +1-3 dB off); with a measured depth it cost too wherever measured: the
-  # synthetic rooms' exact depth (forward path, 10 + 10 iterations: 34.41 / 31.86 dB on
-  # against 35.38 / 32.55 off) and the motorcycle's disparity (docs/results.md).
+  # synthetic rooms' exact depth (forward path, 10 + 10 iterations in 100,000-pixel
+  # windows: 34.41 / 31.86 dB on against 35.02 / 32.37 off) and the motorcycle's
+  # disparity (docs/results.md).
   c.optimise.geometry = "off"
   c.optimise.lr_means = 1e-3  # Adam learning rates per parameter group:
   c.optimise.lr_quats = 1e-3
